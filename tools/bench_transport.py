@@ -21,7 +21,11 @@ import time
 import tracemalloc
 import warnings
 
-import numpy as np
+# one BLAS thread for both implementations, as hybridctl sets by default (see its __init__)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")

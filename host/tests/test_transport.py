@@ -24,7 +24,7 @@ from hybridctl.transport import (
     transport,
 )
 from hybridctl.transport.io import write_csv
-from hybridctl.transport.rotations import matrix_to_quat, quat_to_matrix
+from hybridctl.transport.rotations import matrix_to_quat, polar_quat, quat_mul, quat_to_matrix, resample_at, resample_index
 
 pytestmark = pytest.mark.filterwarnings("error")
 
@@ -360,6 +360,47 @@ def test_matrix_quat_roundtrip_every_branch():
     Rs += [rot(ax, np.pi) for ax in np.eye(3)] + [np.eye(3)]
     R = np.array(Rs)
     np.testing.assert_allclose(quat_to_matrix(matrix_to_quat(R)), R, atol=1e-12)
+
+
+def test_polar_quat_is_the_nearest_rotation_near_and_far_from_identity():
+    rng = np.random.default_rng(5)
+    near = np.eye(3) + rng.normal(0, 0.05, (300, 3, 3))
+    far = np.array([rot(rng.normal(size=3), a) for a in rng.uniform(2.0, 3.1, 300)]) + rng.normal(0, 0.05, (300, 3, 3))
+    for F in (near, far):
+        U, _, Vt = np.linalg.svd(F)
+        want = U @ Vt
+        assert np.all(np.linalg.det(want) > 0)
+        q = polar_quat(F)
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+        assert np.all(q[:, 3] >= 0)
+        np.testing.assert_allclose(quat_to_matrix(q), want, atol=1e-9)
+
+
+def test_quat_mul_composes_like_matrices():
+    rng = np.random.default_rng(6)
+    p = rng.normal(size=(50, 4))
+    q = rng.normal(size=(50, 4))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose(quat_to_matrix(quat_mul(p, q)), quat_to_matrix(p) @ quat_to_matrix(q), atol=1e-12)
+
+
+def test_resample_at_against_scipy_slerp_and_interp():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.01, 0.08, 60))
+    q = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.2, (60, 3)), axis=0)).as_quat()
+    q[::3] *= -1  # sign flips between samples must not matter
+    q[10] = q[11]  # a zero-angle segment
+    lin = rng.normal(size=(60, 3))
+    t_new = np.linspace(t[0], t[-1], 400)
+    i, u = resample_index(t, t_new)
+    out_lin, out_q = resample_at(lin, q, i, u)
+    want = Slerp(t, Rotation.from_quat(q))(t_new).as_quat()
+    dots = np.abs(np.einsum("ij,ij->i", out_q, want))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-10)
+    np.testing.assert_allclose(out_lin, np.column_stack([np.interp(t_new, t, lin[:, k]) for k in range(3)]), atol=1e-12)
 
 
 def test_keypoints_retargeting_to_one_point_are_merged():

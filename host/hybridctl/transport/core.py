@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import gp
-from .rotations import det3, lerp, matrix_to_quat, polar_rotation, quat_continuous, quat_to_matrix, resample_index, slerp_at
+from .rotations import det3, matrix_to_quat, polar_quat, quat_continuous, quat_mul, quat_to_matrix, resample_at, resample_index
 
 LinearMode = Literal["auto", "rotation", "yaw", "translation"]
 
@@ -289,18 +289,19 @@ def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) 
             f"(t = {demo.t[bad[0]]:.2f} s), near {', '.join(near)}: the target keypoints are too close together or "
             "swapped relative to the demonstration. Check the tag ids, or raise the length-scale lower bound."
         )
-    P = polar_rotation(F @ lin.R)
-    Rd = quat_to_matrix(demo.quat)
-    quat = quat_continuous(matrix_to_quat(P @ Rd), demo.quat[0])
+    # proj_SO(3)(F R) = proj_SO(3)(F) R for a rotation R, so the projection runs on F
+    # (near the identity) and the rotations are composed as quaternions
+    q_lin = matrix_to_quat(lin.R[None])[0]
+    qd = demo.quat / np.sqrt(np.einsum("ij,ij->i", demo.quat, demo.quat))[:, None]
+    quat = quat_continuous(quat_mul(polar_quat(F), quat_mul(q_lin, qd)), qd[0])
     t3 = time.perf_counter()
 
     tt = (demo.t - demo.t[0]) / opts.speed
     n_out = int(math.floor(tt[-1] * opts.rate + 1e-9)) + 1
     t_out = np.arange(n_out) / opts.rate
     i, u = resample_index(tt, t_out)
-    lin_part = lerp(np.column_stack([pos, demo.tendon, sigma]), i, u)
+    lin_part, r_quat = resample_at(np.column_stack([pos, demo.tendon, sigma]), quat, i, u)
     r_pos, r_ten, r_sig = lin_part[:, :3], lin_part[:, 3:5], lin_part[:, 5]
-    r_quat = slerp_at(quat, i, u)
     t4 = time.perf_counter()
     timing = {
         "fit_ms": (t1 - t0) * 1e3,

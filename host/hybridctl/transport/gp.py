@@ -18,8 +18,8 @@ centimetres between equally likely answers. The fit here is made well-posed:
    optimum is the mean of y^T C^-1 y over outputs and points), so only length scales are
    searched.
 2. Below `ANISOTROPIC_MIN_POINTS` keypoints the length scale is isotropic: a single
-   scalar, searched on a fixed log-spaced grid over the bounds, then on finer grids
-   around the best point (all evaluated as one batch). No random start exists to change
+   scalar, searched on a fixed log-spaced grid over the bounds, then on a finer grid
+   around the best point (each grid evaluated as one batch). No random start exists to change
    the answer.
 3. Ties go to the smoothest map: the objective is the log marginal likelihood minus a
    small penalty `SMOOTH_PRIOR * log(l_max / l)` (a weak prior for long length scales,
@@ -40,13 +40,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.linalg import cho_solve, solve_triangular
 from scipy.optimize import minimize
 
 ANISOTROPIC_MIN_POINTS = 8
 SMOOTH_PRIOR = 0.03  # nats per unit of log length scale
-GRID_POINTS = 17
-GRID_LEVELS = 3  # final resolution: log(hi/lo) / 16 / 8^2, 0.16 % of l for the default bounds
+GRID_POINTS = 33
+GRID_LEVELS = 2  # final resolution: log(hi/lo) / 32 / 16, 0.31 % of l for the default bounds
 S2_BOUNDS = (1e-10, 1e2)
 
 
@@ -70,13 +70,15 @@ class ResidualGP:
         self._inv_ls = 1.0 / ls
         self._Xs = self.X * self._inv_ls
         K = hyper.signal_var * _corr(self._Xs, self._Xs) + hyper.noise * np.eye(len(X))
-        self._cho = cho_factor(K, lower=True)
-        self.alpha = cho_solve(self._cho, self.Y)  # (K, outputs)
+        L = np.linalg.cholesky(K)
         # L^-T, so that the variance needs a matrix product rather than a triangular solve
         # with one right-hand side per query point
-        self._linv_t = solve_triangular(np.tril(self._cho[0]), np.eye(len(X)), lower=True).T
+        self._linv_t = solve_triangular(L, np.eye(len(X)), lower=True, check_finite=False).T
+        self.alpha = cho_solve((L, True), self.Y, check_finite=False)  # (K, outputs)
         # for the Jacobian: alpha[i, o] * X[i, d], flattened (K, outputs * 3)
         self._alpha_x = (self.alpha[:, :, None] * self.X[:, None, :]).reshape(len(X), -1)
+        # everything predict multiplies k(x, X) by, side by side: one matrix product
+        self._w_all = np.ascontiguousarray(np.hstack([self.alpha, self._alpha_x, self._linv_t]))
 
     def kx(self, x: np.ndarray) -> np.ndarray:
         return self.hyper.signal_var * _corr(x * self._inv_ls, self._Xs)
@@ -88,15 +90,21 @@ class ResidualGP:
         noise as scikit-learn's predict does."""
         x = np.asarray(x, dtype=float)
         kx = self.kx(x)
-        mean = kx @ self.alpha  # (N, outputs)
+        m = self.alpha.shape[1]
+        if jacobian and std:
+            prod = kx @ self._w_all
+            mean, p, v = prod[:, :m], prod[:, m : 4 * m], prod[:, 4 * m :]
+        else:
+            mean = kx @ self.alpha  # (N, outputs)
+            p = kx @ self._alpha_x if jacobian else None
+            v = kx @ self._linv_t if std else None
         out = [mean]
-        if jacobian:
+        if p is not None:
             # d/dx_d k(x, X_i) = -k(x, X_i) (x_d - X_id) / l_d^2, summed against alpha
-            p = (kx @ self._alpha_x).reshape(len(x), mean.shape[1], 3)
+            p = p.reshape(len(x), m, 3)
             inv2 = self._inv_ls**2
             out.append((p - mean[:, :, None] * x[:, None, :]) * inv2[None, None, :])
-        if std:
-            v = kx @ self._linv_t
+        if v is not None:
             var = self.hyper.signal_var - np.einsum("ij,ij->i", v, v)
             if include_noise:
                 var = var + self.hyper.noise
@@ -173,20 +181,21 @@ def fit(
         return Hyper(np.full(3, hi), s2, noise)
     llo, lhi = math.log(lo), math.log(hi)
 
-    def objective_iso(logls: np.ndarray) -> np.ndarray:
-        lml, _ = _profiled_batch(X[None] / np.exp(logls)[:, None, None], Y, noise)
-        return -(lml - SMOOTH_PRIOR * (lhi - logls))
+    def objective_iso(logls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lml, s2 = _profiled_batch(X[None] / np.exp(logls)[:, None, None], Y, noise)
+        return -(lml - SMOOTH_PRIOR * (lhi - logls)), s2
 
     # nested grids, each 16x finer around the best point of the last; deterministic, and
     # ties (a flat likelihood) go to the longest length scale
     a, b = llo, lhi
     logl = lhi
+    s2_best = None
     for _ in range(GRID_LEVELS if hi > lo else 0):
         grid = np.linspace(a, b, GRID_POINTS)
-        vals = objective_iso(grid)
+        vals, s2s = objective_iso(grid)
         best = vals.min()
         i = int(np.nonzero(vals <= best + 1e-9 * max(1.0, abs(best)))[0].max())
-        logl = float(grid[i])
+        logl, s2_best = float(grid[i]), float(s2s[i])
         step = (b - a) / (GRID_POINTS - 1)
         a, b = max(llo, logl - step), min(lhi, logl + step)
     ls = np.full(3, math.exp(logl))
@@ -206,5 +215,7 @@ def fit(
             ):
                 best_x, best_f = r.x, float(r.fun)
         ls = np.exp(best_x)
-    _lml, s2 = _profiled(X / ls, Y, noise)
-    return Hyper(ls, s2, noise)
+        s2_best = None
+    if s2_best is None:
+        s2_best = _profiled(X / ls, Y, noise)[1]
+    return Hyper(ls, s2_best, noise)

@@ -128,6 +128,43 @@ def polar_rotation(F: np.ndarray, max_iter: int = 30) -> np.ndarray:
     return U @ Vt
 
 
+def polar_quat(F: np.ndarray) -> np.ndarray:
+    """The quaternion (N, 4) of the rotation nearest to each F (N, 3, 3).
+
+    The same rotation as `polar_rotation`, returned as a quaternion with w >= 0. Maps
+    that are near the identity (the transport's I + J_psi) all take the w branch of the
+    conversion, done here on the nine entries without building matrices."""
+    P = polar_rotation(F).reshape(-1, 9)
+    tr = P[:, 0] + P[:, 4] + P[:, 8]
+    if len(P) and float(tr.min()) > -0.5:
+        s = 2.0 * np.sqrt(1.0 + tr)  # = 4 w, w >= 0.35
+        q = np.empty((len(P), 4))
+        q[:, 0] = (P[:, 7] - P[:, 5]) / s
+        q[:, 1] = (P[:, 2] - P[:, 6]) / s
+        q[:, 2] = (P[:, 3] - P[:, 1]) / s
+        q[:, 3] = 0.25 * s
+        return q
+    q = matrix_to_quat(P.reshape(-1, 3, 3))
+    return q * np.where(q[:, 3:] < 0, -1.0, 1.0)
+
+
+def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton products p q of (x, y, z, w) quaternions, broadcast over leading axes."""
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+            pw * qw - px * qx - py * qy - pz * qz,
+        ],
+        axis=-1,
+    )
+
+
 def quat_continuous(q: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
     """Flip signs so consecutive quaternions have a positive dot product (same rotations)."""
     q = np.array(q, dtype=float)
@@ -162,14 +199,35 @@ def slerp(t: np.ndarray, q: np.ndarray, t_new: np.ndarray) -> np.ndarray:
 
 def slerp_at(q: np.ndarray, i: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Slerp between q[i] and q[i+1] at fractions u; angles are computed once per segment."""
+    return resample_at(np.zeros((len(q), 0)), q, i, u)[1]
+
+
+def resample_at(lin: np.ndarray, q: np.ndarray, i: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation of the columns of `lin` (N, C) and slerp of the quaternions q (N, 4)
+    between samples i and i+1 at fractions u, with one gather for both."""
+    q = np.asarray(q, dtype=float)
+    lin = np.asarray(lin, dtype=float)
+    c = lin.shape[1]
     a, b = q[:-1], q[1:]
     d = np.einsum("ij,ij->i", a, b)
-    b = np.where(d[:, None] < 0, -b, b)
     theta = np.arccos(np.minimum(np.abs(d), 1.0))
     small = theta < 1e-6
-    inv_sin = 1.0 / np.where(small, 1.0, np.sin(theta))
-    th, sm, iv = theta[i], small[i], inv_sin[i]
-    wa = np.where(sm, 1.0 - u, np.sin((1.0 - u) * th) * iv)[:, None]
-    wb = np.where(sm, u, np.sin(u * th) * iv)[:, None]
-    out = wa * a[i] + wb * b[i]
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    # per segment: the lin start and step, the quaternion start, its (sign-fixed) end, the
+    # angle (0 marks a short segment: linear weights, the limit of the sines) and 1/sin
+    seg = np.empty((len(a), 2 * c + 10))
+    seg[:, :c] = lin[:-1]
+    seg[:, c : 2 * c] = lin[1:] - lin[:-1]
+    k = 2 * c
+    seg[:, k : k + 4] = a
+    seg[:, k + 4 : k + 8] = b * np.where(d < 0, -1.0, 1.0)[:, None]
+    seg[:, k + 8] = np.where(small, 0.0, theta)
+    seg[:, k + 9] = 1.0 / np.where(small, 1.0, np.sin(theta))
+    g = seg[i]
+    u = np.asarray(u, dtype=float)
+    out_lin = g[:, :c] + g[:, c : 2 * c] * u[:, None]
+    th, iv = g[:, k + 8], g[:, k + 9]
+    lin_w = th == 0.0
+    wa = np.where(lin_w, 1.0 - u, np.sin((1.0 - u) * th) * iv)
+    wb = np.where(lin_w, u, np.sin(u * th) * iv)
+    out = g[:, k : k + 4] * wa[:, None] + g[:, k + 4 : k + 8] * wb[:, None]
+    return out_lin, out / np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
