@@ -494,6 +494,161 @@ def demo_cmd(task_name, runs, out_dir, seed, runtime) -> None:
         raise SystemExit(1)
 
 
+def _perception_errors(fn):
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*a, **k):
+        from .perception.tags import PerceptionError
+        from .robot.base import RobotError
+
+        try:
+            return fn(*a, **k)
+        except (PerceptionError, RobotError) as e:
+            raise click.ClickException(str(e)) from None
+
+    return wrapper
+
+
+_CAMERA_HELP = "realsense, playback FILE or synthetic SCENE.json (also written playback:FILE)"
+
+
+@cli.command("detect")
+@click.option("--camera", help=_CAMERA_HELP + "; default realsense")
+@click.argument("camera_file", required=False, type=click.Path(dir_okay=False))
+@click.option(
+    "--image", "images", multiple=True, type=click.Path(dir_okay=False), help="an image file (repeat: frames of one scene)"
+)
+@click.option("--intrinsics", type=click.Path(dir_okay=False), help="K.json for --image: fx, fy, cx, cy [, coeffs]")
+@click.option("--task", "task_name", help="task TOML (or example name): tag ids, sizes, names")
+@click.option("--tag-size", type=float, help="the tags' black-square edge in metres, without a task")
+@click.option("--frames", type=int, help="frames to average [5; with --image, one per image]")
+@click.option("--calibration", type=click.Path(dir_okay=False), help="ee_T_cam from `hybridctl calibrate` [hand_eye.json]")
+@click.option("--robot", "robot_host", help="read the arm pose from the Panda at this address")
+@click.option("--arm-pose", type=click.Path(dir_okay=False), help="base_T_ee as JSON (position_m, orientation_xyzw)")
+@click.option("--family", default="tag36h11", show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="print the keypoints as JSON (the transport's keypoint format)")
+@_perception_errors
+def detect_cmd(
+    camera, camera_file, images, intrinsics, task_name, tag_size, frames, calibration, robot_host, arm_pose, family, as_json
+) -> None:
+    """Print the AprilTag keypoints in the robot frame (the camera frame without an arm pose)."""
+    import json as _json
+
+    from .perception.commands import arm_pose_source, config_from, detect, format_table, open_source
+    from .transport.io import keypoints_to_json
+
+    cfg = config_from(task_name, tag_size)
+    pose_now, robot = arm_pose_source(robot_host, arm_pose)
+    cam = open_source(camera, camera_file, list(images), intrinsics)
+    try:
+        n = frames if frames is not None else (len(images) if images else 5)
+        kps, frame = detect(cam, cfg, n, calibration, pose_now, family=family)
+    finally:
+        cam.close()
+        if robot is not None:
+            robot.disconnect()
+    if as_json:
+        click.echo(_json.dumps(keypoints_to_json(kps), indent=1))
+    else:
+        click.echo(format_table(kps, frame))
+
+
+@cli.command("calibrate")
+@click.option("--sim", is_flag=True, help="the simulated Panda and synthetic camera")
+@click.option("--robot", "robot_host", help="the Panda's address (hardware)")
+@click.option("--camera", default="realsense", show_default=True, help=_CAMERA_HELP)
+@click.option("--poses", type=int, default=15, show_default=True)
+@click.option("--frames", type=int, default=5, show_default=True, help="frames per pose")
+@click.option("--tag-id", type=int, default=0, show_default=True, help="the calibration tag on the table (tag36h11)")
+@click.option("--tag-size", type=float, default=0.08, show_default=True, help="its black-square edge (m)")
+@click.option("-o", "--output", default="hand_eye.json", show_default=True, type=click.Path(dir_okay=False))
+@click.option("--check", "check_path", type=click.Path(dir_okay=False), help="re-measure with this calibration instead")
+@click.option("--seed", type=int, default=0, show_default=True, help="with --sim: the poses and image noise")
+@_perception_errors
+def calibrate_cmd(sim, robot_host, camera, poses, frames, tag_id, tag_size, output, check_path, seed) -> None:
+    """Eye-in-hand calibration: ee_T_cam from N arm poses looking at a tag on the table."""
+    import numpy as np
+
+    from .perception.calibration import check, load_calibration, rotation_deg, save_calibration, solve
+    from .perception.commands import calibrate_hardware, calibrate_sim, open_source, report_solution
+
+    if poses < 3:
+        raise click.ClickException(f"--poses {poses}: at least 3 (15 recommended)")
+    truth = None
+    if sim:
+        click.echo(f"simulated Panda, synthetic camera: tag {tag_id} ({tag_size * 1000:.0f} mm) on the table, {poses} poses")
+        views, truth, cam = calibrate_sim(poses, frames, tag_id, tag_size, seed, log=click.echo)
+        serial = cam.serial
+        intr = cam.intr
+    else:
+        if not robot_host:
+            raise click.ClickException("hardware calibration needs --robot ADDRESS (or --sim for the simulated rig)")
+        cam = open_source(camera, None, [], None)
+        try:
+            views = calibrate_hardware(
+                robot_host,
+                cam,
+                poses,
+                frames,
+                tag_id,
+                tag_size,
+                lambda m: click.prompt(m, default="", show_default=False),
+                click.echo,
+            )
+        finally:
+            cam.close()
+        serial, intr = cam.serial, cam.intr
+    if check_path:
+        X = load_calibration(check_path)
+        r = check(views, X)
+        click.echo(
+            f"check of {check_path}: the tag in the base frame through {r['poses']} views stays within "
+            f"{r['tag_spread_mm']:.2f} mm and {r['tag_spread_deg']:.2f} deg (at {r['tag_position_m']})"
+        )
+        if truth is not None:
+            click.echo(
+                f"  {check_path} against the simulated mount: {float(np.linalg.norm(X[:3, 3] - truth[:3, 3])) * 1000:.3f} mm, "
+                f"{rotation_deg(X, truth):.3f} deg"
+            )
+        if r["tag_spread_mm"] > 5.0:
+            raise click.ClickException(f"the calibration is off by more than 5 mm ({r['tag_spread_mm']:.1f} mm): calibrate again")
+        return
+    X, info = solve(views, intr)
+    if truth is not None:
+        info["simulated_error_mm"] = round(float(np.linalg.norm(X[:3, 3] - truth[:3, 3])) * 1000, 4)
+        info["simulated_error_deg"] = round(rotation_deg(X, truth), 4)
+    click.echo(report_solution(X, info, truth))
+    save_calibration(output, X, info, serial)
+    click.echo(f"saved {output}")
+
+
+@cli.group("camera")
+def camera_group() -> None:
+    """Camera tools: record a RealSense recording (.db3) to replay later."""
+
+
+@camera_group.command("record")
+@click.argument("output", type=click.Path(dir_okay=False))
+@click.option("--camera", default="realsense", show_default=True, help="realsense or synthetic SCENE.json")
+@click.argument("camera_file", required=False, type=click.Path(dir_okay=False))
+@click.option("--frames", type=int, default=30, show_default=True)
+@_perception_errors
+def camera_record(output, camera, camera_file, frames) -> None:
+    """Record frames with their intrinsics and serial to OUTPUT (.db3, plays back with --camera playback)."""
+    from .perception.camera import record
+    from .perception.commands import open_source
+
+    if not output.endswith((".db3", ".bag")):
+        raise click.ClickException(f"{output}: RealSense recordings end in .db3")
+    cam = open_source(camera, camera_file, [], None)
+    try:
+        n = record(output, cam, frames)
+    finally:
+        cam.close()
+    click.echo(f"recorded {n} frames ({cam.intr.width}x{cam.intr.height}, serial {cam.serial}) to {output}")
+
+
 @cli.command("plot")
 @click.argument("recording", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="PNG (default: next to the recording)")

@@ -54,6 +54,8 @@ class Rig:
             None,
             self.task.names,
             self.ee_T_cam,
+            self.task.offsets,
+            self.task.table_z,
         )
 
     def metadata(self) -> dict[str, dict[str, str]]:

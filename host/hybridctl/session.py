@@ -104,6 +104,8 @@ class CameraStreamer:
                     None,
                     task.names,
                     self.rig.ee_T_cam,
+                    task.offsets,
+                    require=False,
                 )
                 for k in kps:
                     self.rec.keypoint(self.clock.ns(t_us), k.tag_id, k.position, k.orientation_xyzw)

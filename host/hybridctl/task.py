@@ -7,6 +7,7 @@
     [workspace]                    # the box the transported path must stay in (panda_link0, m)
     low = [0.2, -0.5, -0.02]
     high = [0.8, 0.5, 0.6]
+    table_z = 0.0                  # optional: the tags lie on this plane (checks the tag sizes)
     [robot]                        # stiffness, tool point, load
     [execution]                    # speed factor, rate, the pose the camera looks from
     [transport]                    # linear part, offset frame, keep_z
@@ -66,6 +67,7 @@ class Task:
     speed: float = 1.0
     rate_hz: float = 50.0
     look_pos: np.ndarray = field(default_factory=lambda: np.array([0.45, 0.0, 0.55]))
+    table_z: float | None = None  # the table's height in the base frame: tags lie on it (a size check)
     linear: str = "auto"
     offset_frame: str = "linear"
     keep_z: bool = True
@@ -82,6 +84,11 @@ class Task:
     @property
     def sizes(self) -> dict[int, float]:
         return {i: t.size_m for i, t in self.tags.items()}
+
+    @property
+    def offsets(self) -> dict[int, np.ndarray]:
+        """Keypoint offsets in the tag's frame, for the tags that have one."""
+        return {i: t.offset_m for i, t in self.tags.items() if np.any(t.offset_m)}
 
     @property
     def names(self) -> dict[int, str]:
@@ -156,6 +163,7 @@ def load(path_or_name: str) -> Task:
             raise TaskError(f"{where}: missing size_m, the black square's edge in metres (the platform's tags: 0.02)")
         tags[tid] = Tag(tid, str(v.get("name", f"tag{tid}")), size, _vec(v, "offset_m", 3, where, [0, 0, 0]))
     ws = d.get("workspace", {})
+    _known(ws, {"low", "high", "table_z"}, f"{path} [workspace]")
     task = Task(
         d["name"],
         path,
@@ -166,6 +174,8 @@ def load(path_or_name: str) -> Task:
     )
     if np.any(task.workspace_low >= task.workspace_high):
         raise TaskError(f"{path} [workspace]: low must be below high on every axis")
+    if "table_z" in ws:
+        task.table_z = _num(ws, "table_z", f"{path} [workspace]", 0.0, -1.0, 1.0)
     r = d.get("robot", {})
     _known(r, {"stiffness_trans", "stiffness_rot", "tcp_m", "load_kg", "load_com_m"}, f"{path} [robot]")
     task.stiffness_trans = _num(r, "stiffness_trans", f"{path} [robot]", 1000.0, 10.0, 3000.0)

@@ -34,13 +34,19 @@ class Intrinsics:
         return (self.fx, self.fy, self.cx, self.cy)
 
 
+ARUCO_FAMILIES = {"tag36h11": "DICT_APRILTAG_36h11", "tag25h9": "DICT_APRILTAG_25h9", "tag16h5": "DICT_APRILTAG_16h5"}
+
+
 @lru_cache(maxsize=64)
-def tag_bitmap(tag_id: int, cells_px: int = 12) -> np.ndarray:
-    """The 8x8-cell black-bordered tag (what `tag_size` measures), official orientation."""
+def tag_bitmap(tag_id: int, cells_px: int = 12, family: str = "tag36h11") -> np.ndarray:
+    """The black-bordered tag (what `tag_size` measures), official orientation."""
     import cv2
 
-    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-    img = cv2.aruco.generateImageMarker(d, int(tag_id), 8 * cells_px)
+    if family not in ARUCO_FAMILIES:
+        raise ValueError(f"cannot render family {family!r}: one of {', '.join(ARUCO_FAMILIES)}")
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_FAMILIES[family]))
+    cells = d.markerSize + 2  # the data bits and the black border
+    img = cv2.aruco.generateImageMarker(d, int(tag_id), cells * cells_px)
     return np.ascontiguousarray(np.rot90(img, 2))
 
 
@@ -52,6 +58,7 @@ def render(
     noise_std: float = 0.0,
     gain: float = 1.0,
     rng: np.random.Generator | None = None,
+    family: str = "tag36h11",
 ) -> np.ndarray:
     """A grey image with each tag (id, size m, 4x4 cam_T_tag) on a white margin of one cell."""
     import cv2
@@ -63,9 +70,9 @@ def render(
     for tag_id, size, T in order:
         if T[2, 3] <= 0.01:
             continue
-        bmp = tag_bitmap(tag_id).astype(np.float32)
+        bmp = tag_bitmap(tag_id, family=family).astype(np.float32)
         n = bmp.shape[0]
-        cell = n / 8.0
+        cell = 12.0
         # a white margin of one cell around the black border (the printed tag's quiet zone)
         pad = int(round(cell))
         canvas = np.full((n + 2 * pad, n + 2 * pad), 255.0, dtype=np.float32)

@@ -29,6 +29,9 @@ class Detection:
     pose_err: float
     center_px: tuple[float, float]
     t: float = 0.0
+    # the four corners in pixels, in pupil-apriltags' order: tag-frame (x, y) =
+    # (-1, 1), (1, 1), (1, -1), (-1, -1) times size / 2 (see TAG_CORNERS)
+    corners_px: np.ndarray | None = None
 
 
 @dataclass
@@ -43,14 +46,30 @@ class Averaged:
     extra: dict = field(default_factory=dict)
 
 
+PIXEL_CENTRE = 0.5  # where the AprilTag library puts a pixel's centre (see TagDetector.detect)
+
+
+def tag_corners(size_m: float) -> np.ndarray:
+    """The tag-frame corners (4, 3) in the order pupil-apriltags reports them."""
+    h = size_m / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
 class TagDetector:
-    """pupil-apriltags with settings that suit 2-5 cm tags at 0.3-0.6 m."""
+    """pupil-apriltags with settings that suit 2-5 cm tags at 0.3-0.8 m.
+
+    Chosen with tools/bench_perception.py and rendered noisy frames: no decimation (at
+    0.6-0.85 m a 3 cm tag is 15-20 px wide, and decimating by 1.5 or 2 loses a fifth to a
+    half of them), with a light Gaussian blur before quad detection (quad_sigma 0.6) so
+    that sensor noise does not produce thousands of candidate quads: half the time of no
+    blur, every tag still found. The library's defaults (decimate 2, no blur) are faster
+    on near, large tags and miss small far ones (BENCHMARKS.md)."""
 
     def __init__(
         self,
         family: str = "tag36h11",
         quad_decimate: float = 1.0,
-        quad_sigma: float = 0.0,
+        quad_sigma: float = 0.6,
         nthreads: int = 1,
         min_margin: float = 20.0,
         max_hamming: int = 0,
@@ -83,9 +102,16 @@ class TagDetector:
         if not groups:
             raise PerceptionError("no tag size: give the tags' sizes in the task config, or --tag-size METRES")
         out: dict[int, Detection] = {}
+        # The AprilTag library puts pixel centres at (x + 0.5, y + 0.5) (its maintainers in
+        # AprilRobotics/apriltag#121), while camera intrinsics (OpenCV's, pyrealsense2's) put
+        # them at integer coordinates: the principal point is shifted by the same half pixel
+        # for the pose, and the corners are shifted back. Measured on rendered tags: without
+        # this, corners sit 0.5 px off and hand-eye rotations carry a 0.1 deg bias.
+        fx, fy, cx, cy = intr.params()
+        params = (fx, fy, cx + PIXEL_CENTRE, cy + PIXEL_CENTRE)
         for size in groups:
             with self._lock:
-                found = self.det.detect(gray, estimate_tag_pose=True, camera_params=intr.params(), tag_size=size)
+                found = self.det.detect(gray, estimate_tag_pose=True, camera_params=params, tag_size=size)
             for d in found:
                 want = sizes.get(d.tag_id, default_size)
                 if want != size or d.hamming > self.max_hamming or d.decision_margin < self.min_margin:
@@ -100,8 +126,9 @@ class TagDetector:
                     float(d.decision_margin),
                     int(d.hamming),
                     float(d.pose_err),
-                    (float(d.center[0]), float(d.center[1])),
+                    (float(d.center[0]) - PIXEL_CENTRE, float(d.center[1]) - PIXEL_CENTRE),
                     t,
+                    np.asarray(d.corners, dtype=float) - PIXEL_CENTRE,
                 )
         return sorted(out.values(), key=lambda d: d.tag_id)
 
@@ -155,6 +182,33 @@ def to_keypoints(
     return out
 
 
+# families probed when the expected tags are missing; not tagStandard52h13 (its decoder
+# takes 18 s to build) nor tagCircle49h12 (pupil-apriltags 1.0.4 corrupts its heap with it)
+OTHER_FAMILIES = ("tag25h9", "tagStandard41h12", "tagCircle21h7", "tag16h5")
+_PROBES: dict[str, object] = {}
+
+
+def probe_families(gray: np.ndarray, family: str = "tag36h11") -> dict[str, list[int]]:
+    """Tags of other families in an image (hamming 0, a clear margin): for the error that
+    says the printed tags are not the family the system looks for."""
+    from pupil_apriltags import Detector
+
+    out: dict[str, list[int]] = {}
+    for fam in OTHER_FAMILIES:
+        if fam == family:
+            continue
+        try:
+            if fam not in _PROBES:
+                _PROBES[fam] = Detector(families=fam, quad_decimate=1.0)
+            found = _PROBES[fam].detect(gray)  # type: ignore[attr-defined]
+        except (RuntimeError, ValueError):  # pragma: no cover - a family the build lacks
+            continue
+        ids = sorted({int(d.tag_id) for d in found if d.hamming == 0 and d.decision_margin > 40})
+        if ids:
+            out[fam] = ids
+    return out
+
+
 def keypoints_from_frames(
     frames: list[tuple[np.ndarray, float, np.ndarray | None]],
     intr: Intrinsics,
@@ -164,22 +218,34 @@ def keypoints_from_frames(
     default_size: float | None = None,
     names: dict[int, str] | None = None,
     ee_T_cam: np.ndarray | None = None,
+    offsets: dict[int, np.ndarray] | None = None,
+    table_z: float | None = None,
+    table_tol_m: float = 0.02,
+    require: bool = True,
 ) -> list[Keypoint]:
     """Detect in several frames (image, time, base_T_ee at that time or None), average per tag,
-    and express in the base frame. Missing expected tags raise PerceptionError naming them."""
+    and express in the base frame. Missing expected tags raise PerceptionError naming them
+    (and, with `require`, so does seeing no tag at all); with `table_z`, a tag that is not
+    on the table raises one naming the size that would put it there."""
     per: dict[int, list[tuple[Detection, np.ndarray | None]]] = {}
     for img, t, base_T_ee in frames:
         for d in detector.detect(img, intr, sizes, default_size, t):
             per.setdefault(d.tag_id, []).append((d, base_T_ee))
     seen = sorted(per)
-    if expected is not None:
-        missing = sorted(set(expected) - set(seen))
-        if missing:
-            raise PerceptionError(
-                f"tag(s) {missing} not seen in {len(frames)} frame(s); expected {sorted(expected)}, saw {seen or 'none'}. "
-                "Check that the tags are in view and lit, the family is tag36h11, and the sizes in the task config are right."
-            )
-        per = {k: v for k, v in per.items() if k in expected}
+    want = sorted(expected) if expected is not None else None
+    if (want is not None and set(want) - set(seen)) or (require and not seen):
+        missing = sorted(set(want or []) - set(seen))
+        what = f"tag(s) {missing} not seen" if missing else "no tag seen"
+        msg = f"{what} in {len(frames)} frame(s); expected {want if want is not None else 'any'}, saw {seen or 'none'}."
+        others = probe_families(frames[-1][0], detector.family) if frames else {}
+        if others:
+            fams = "; ".join(f"{f} ids {ids}" for f, ids in others.items())
+            msg += f" The image has tags of another family ({fams}): print {detector.family} tags, or set the family."
+        else:
+            msg += f" Check that the tags are in view and lit, the family is {detector.family}, and the sizes in the task config are right."
+        raise PerceptionError(msg)
+    if want is not None:
+        per = {k: v for k, v in per.items() if k in want}
     out: list[Keypoint] = []
     for _tag, items in sorted(per.items()):
         if ee_T_cam is not None and items[0][1] is not None:
@@ -189,7 +255,30 @@ def keypoints_from_frames(
                 for d, pose in items
                 if pose is not None
             ]
-            out += to_keypoints([average(dets, len(frames))], np.eye(4), names)
+            avg = average(dets, len(frames))
+            out += to_keypoints([avg], np.eye(4), names, offsets)
+            if table_z is not None:
+                _check_on_table(avg, items, ee_T_cam, table_z, table_tol_m)
         else:
-            out += to_keypoints([average([d for d, _ in items], len(frames))], None, names)
+            out += to_keypoints([average([d for d, _ in items], len(frames))], None, names, offsets)
     return out
+
+
+def _check_on_table(avg: Averaged, items, ee_T_cam: np.ndarray, table_z: float, tol: float) -> None:
+    """A tag of the wrong configured size is seen at the right bearing but the wrong
+    distance (distance scales with the size), so it floats above or sinks below the table.
+    The size that puts it on the table is the scale along the camera ray that does."""
+    z = float(avg.T[2, 3])
+    if abs(z - table_z) <= tol:
+        return
+    d, pose = items[0]
+    base_T_cam = pose @ ee_T_cam
+    ray = base_T_cam[:3, :3] @ d.T[:3, 3]  # camera-to-tag in the base frame at the detection's size
+    cz = float(base_T_cam[2, 3])
+    k = (table_z - cz) / float(ray[2]) if abs(float(ray[2])) > 1e-9 else float("nan")
+    hint = f"; a tag of {d.size_m * k * 1000:.1f} mm would be on the table" if k > 0 else ""
+    raise PerceptionError(
+        f"tag {avg.tag_id} is seen {(z - table_z) * 1000:+.0f} mm from the table (z = {z:.3f} m, table_z = {table_z:.3f} m) "
+        f"with size_m = {d.size_m}{hint}. Measure the black square of the printed tag and fix size_m in the task config "
+        "(or check the hand-eye calibration and table_z)."
+    )

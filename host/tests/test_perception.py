@@ -1,0 +1,331 @@
+"""Perception and calibration against rendered scenes with known tag poses.
+
+The detector is the real pupil-apriltags; the images come from the renderer (pinhole,
+D405-like intrinsics, blur and noise). Scenes here use seeds the code was not tuned on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hybridctl.perception.calibration import View, load_calibration, rotation_deg, save_calibration, solve, view_poses
+from hybridctl.perception.camera import (
+    ImageCamera,
+    SceneCamera,
+    SceneSpec,
+    SceneTag,
+    intrinsics_from_dict,
+    random_table_scene,
+    realsense_available,
+)
+from hybridctl.perception.commands import DetectConfig, config_from, detect
+from hybridctl.perception.render import Intrinsics, render
+from hybridctl.perception.tags import PerceptionError, TagDetector
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(os.path.dirname(HERE))
+
+
+def _cfg(size: float) -> DetectConfig:
+    return DetectConfig({}, size, None, {}, {}, None)
+
+
+def _errors(size: float, seeds: range, tags_per_scene: int = 3) -> tuple[list[float], list[float]]:
+    det = TagDetector()
+    pos, rot = [], []
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        spec = random_table_scene(rng, {10 + k: size for k in range(tags_per_scene)})
+        cam = SceneCamera(spec)
+        kps, frame = detect(cam, _cfg(size), 5, detector=det)
+        assert frame == "camera"
+        truth = cam.truth_cam_T_tag()
+        assert sorted(k.tag_id for k in kps) == sorted(truth)
+        for k in kps:
+            T = truth[k.tag_id]
+            pos.append(float(np.linalg.norm(k.position - T[:3, 3])) * 1000)
+            from hybridctl.transport.rotations import quat_to_matrix
+
+            R = quat_to_matrix(k.orientation_xyzw[None])[0]
+            rot.append(rotation_deg(R, T[:3, :3]))
+    return pos, rot
+
+
+@pytest.mark.parametrize("size,limit_mm", [(0.05, 2.0), (0.03, 4.0)])
+def test_keypoint_accuracy_on_rendered_table_scenes(size, limit_mm):
+    pos, rot = _errors(size, range(9000, 9012))
+    assert np.median(pos) <= limit_mm, f"median position error {np.median(pos):.2f} mm"
+    assert np.median(rot) <= 1.5, f"median rotation error {np.median(rot):.2f} deg"
+    # no gross failures either: a flipped pose or a wrong corner would be centimetres off
+    assert max(pos) <= 5 * limit_mm
+
+
+def test_corners_follow_the_intrinsics_pixel_convention():
+    # the AprilTag library's half-pixel offset is removed: corners land on the projection
+    intr = Intrinsics()
+    T = np.eye(4)
+    T[:3, 3] = [0.03, -0.02, 0.4]
+    d = TagDetector().detect(render([(1, 0.05, T)], intr), intr, {1: 0.05})[0]
+    from hybridctl.perception.tags import tag_corners
+
+    P = tag_corners(0.05) + T[:3, 3]
+    uv = P[:, :2] / P[:, 2:] * [intr.fx, intr.fy] + [intr.cx, intr.cy]
+    assert float(np.abs(d.corners_px - uv).mean()) < 0.2
+
+
+def _hand_eye_views(true_ee_T_cam: np.ndarray, size: float, seed: int, n: int = 15) -> list[View]:
+    intr = Intrinsics()
+    tag = np.eye(4)
+    tag[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    tag[:3, 3] = [0.5, 0.02, 0.0]
+    rng = np.random.default_rng(seed)
+    det = TagDetector()
+    views = []
+    nominal = np.eye(4)
+    nominal[:3, 3] = [0.06, 0.0, -0.2]  # poses are planned with a nominal mount, as on the rig
+    for G in view_poses(n, tag[:3, 3], nominal, seed=seed):
+        cam_T_tag = np.linalg.inv(G @ true_ee_T_cam) @ tag
+        v = View()
+        for _ in range(3):
+            img = render([(0, size, cam_T_tag)], intr, blur_px=0.6, noise_std=2.0, rng=rng)
+            ds = det.detect(img, intr, {0: size})
+            if ds:
+                v.base_T_ee.append(G)
+                v.detections.append(ds[0])
+        views.append(v)
+    return views
+
+
+@pytest.mark.parametrize("seed", [31, 32, 33])
+def test_hand_eye_recovers_a_known_mount_from_15_poses(seed):
+    from scipy.spatial.transform import Rotation
+
+    true = np.eye(4)
+    true[:3, :3] = Rotation.from_euler("xyz", [3.0, -4.0, 88.0], degrees=True).as_matrix()
+    true[:3, 3] = [0.052, -0.012, -0.185]
+    views = _hand_eye_views(true, 0.08, seed)
+    X, info = solve(views, Intrinsics())
+    assert float(np.linalg.norm(X[:3, 3] - true[:3, 3])) * 1000 <= 1.0
+    assert rotation_deg(X, true) <= 0.2
+    assert info["poses"] == 15 and set(info["methods"]) >= {"TSAI", "PARK"}
+    assert info["reprojection_rms_px"] < 0.5
+
+
+def test_hand_eye_refuses_poses_without_rotation():
+    true = np.eye(4)
+    true[:3, 3] = [0.06, 0.0, -0.2]
+    views = _hand_eye_views(true, 0.08, 5, n=4)
+    for v in views:  # the same orientation everywhere: AX = XB is not determined
+        for G in v.base_T_ee:
+            G[:3, :3] = views[0].base_T_ee[0][:3, :3]
+    with pytest.raises(PerceptionError, match="rotation"):
+        solve(views, Intrinsics())
+
+
+def test_calibration_file_roundtrip_and_errors(tmp_path):
+    X = np.eye(4)
+    X[:3, 3] = [0.06, 0.0, -0.2]
+    p = str(tmp_path / "he.json")
+    save_calibration(p, X, {"reprojection_rms_px": 0.1}, "12345")
+    np.testing.assert_array_equal(load_calibration(p), X)
+    d = json.load(open(p))
+    assert d["camera_serial"] == "12345" and "date" in d
+    with pytest.raises(PerceptionError, match="made for camera 12345"):
+        load_calibration(p, camera_serial="999")
+    with pytest.raises(PerceptionError, match="hybridctl calibrate"):
+        load_calibration(str(tmp_path / "missing.json"))
+    (tmp_path / "bad.json").write_text('{"ee_T_cam": [[1, 0], [0, 1]]}')
+    with pytest.raises(PerceptionError, match="4x4"):
+        load_calibration(str(tmp_path / "bad.json"))
+
+
+# --- error paths ---------------------------------------------------------------------------
+
+
+def _one_tag_scene(size=0.05, tag_id=13, with_arm=True, family_note=None) -> SceneSpec:
+    from hybridctl.perception.calibration import look_at
+
+    base_T_cam = look_at(np.array([0.5, 0.0, 0.45]), np.array([0.5, 0.0, 0.0]), 10.0)
+    tag = np.eye(4)
+    tag[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    tag[:3, 3] = [0.52, 0.03, 0.0]
+    if with_arm:
+        from hybridctl.sim.scene import EE_T_CAM
+
+        return SceneSpec([SceneTag(tag_id, size, tag)], base_T_cam @ np.linalg.inv(EE_T_CAM), EE_T_CAM)
+    return SceneSpec([SceneTag(tag_id, size, np.linalg.inv(base_T_cam) @ tag)])
+
+
+def test_no_tag_in_view_names_what_was_expected():
+    spec = _one_tag_scene()
+    spec.tags[0].T = spec.tags[0].T.copy()
+    spec.tags[0].T[:3, 3] = [3.0, 3.0, 0.0]  # far out of view
+    with pytest.raises(PerceptionError, match=r"tag\(s\) \[13, 14\] not seen.*saw none"):
+        detect(SceneCamera(spec), config_from("stack", None), 2)
+
+
+def test_wrong_family_is_named():
+    intr = Intrinsics()
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 0.35]
+
+    class Cam25h9:
+        serial = "x"
+
+        def __init__(self):
+            self.intr = intr
+
+        def grab(self):
+            return render([(4, 0.05, T)], intr, family="tag25h9"), 0.0, None
+
+        def close(self):
+            pass
+
+    with pytest.raises(PerceptionError, match=r"another family \(tag25h9 ids \[4\]\)"):
+        detect(Cam25h9(), _cfg(0.05), 1)
+
+
+def test_wrong_size_in_config_is_caught_by_the_table(tmp_path):
+    # the printed tag is 30 mm, the config says 50 mm: seen 2/3 too far away, below the table
+    spec = _one_tag_scene(size=0.03)
+    task = tmp_path / "t.toml"
+    task.write_text(
+        'name = "t"\n[tags.13]\nname = "cup"\nsize_m = 0.05\n'
+        "[workspace]\nlow = [0.1, -0.5, -0.1]\nhigh = [0.9, 0.5, 0.6]\ntable_z = 0.0\n"
+    )
+    with pytest.raises(PerceptionError, match=r"tag 13 is seen .* from the table.*a tag of 30\.\d mm would be on the table"):
+        detect(SceneCamera(spec), config_from(str(task), None), 3)
+    # with the right size it passes, in the base frame, within 4 mm of the truth (a 3 cm tag)
+    task.write_text(task.read_text().replace("size_m = 0.05", "size_m = 0.03"))
+    kps, frame = detect(SceneCamera(spec), config_from(str(task), None), 3)
+    assert frame == "panda_link0" and kps[0].name == "cup"
+    assert float(np.linalg.norm(kps[0].position - [0.52, 0.03, 0.0])) < 0.004
+
+
+def test_missing_calibration_with_an_arm_pose(tmp_path):
+    spec = _one_tag_scene(with_arm=False)
+    img = SceneCamera(spec).grab()[0]
+    import cv2
+
+    png = str(tmp_path / "f.png")
+    cv2.imwrite(png, img)
+    cam = ImageCamera([png], Intrinsics())
+    with pytest.raises(PerceptionError, match="no hand-eye calibration at .*hybridctl calibrate"):
+        detect(cam, _cfg(0.05), 1, str(tmp_path / "hand_eye.json"), pose_now=lambda: np.eye(4))
+
+
+def test_intrinsics_in_pyrealsense2_names():
+    i = intrinsics_from_dict({"fx": 430.1, "fy": 430.2, "ppx": 321.0, "ppy": 239.5, "coeffs": [0, 0, 0, 0, 0]})
+    assert (i.cx, i.cy, i.width) == (321.0, 239.5, 640)
+    with pytest.raises(PerceptionError, match="fx, fy, cx, cy"):
+        intrinsics_from_dict({"fx": 1.0})
+
+
+# --- the command line ---------------------------------------------------------------------
+
+
+def _cli(*args, cwd=None, timeout=120):
+    return subprocess.run([sys.executable, "-m", "hybridctl", *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+def test_detect_cli_on_images_with_intrinsics_matches_the_truth(tmp_path):
+    spec = random_table_scene(np.random.default_rng(4242), {3: 0.05, 8: 0.05})
+    cam = SceneCamera(spec)
+    import cv2
+
+    args = []
+    for k in range(3):
+        p = str(tmp_path / f"f{k}.png")
+        cv2.imwrite(p, cam.grab()[0])
+        args += ["--image", p]
+    (tmp_path / "K.json").write_text(json.dumps({"fx": 430.0, "fy": 430.0, "ppx": 320.0, "ppy": 240.0}))
+    r = _cli("detect", *args, "--intrinsics", str(tmp_path / "K.json"), "--tag-size", "0.05", "--json")
+    assert r.returncode == 0, r.stderr
+    out = {k["tag_id"]: k for k in json.loads(r.stdout)}
+    truth = cam.truth_cam_T_tag()
+    assert sorted(out) == [3, 8]
+    for tid, k in out.items():
+        assert k["frame"] == "camera" and k["frames"] == 3
+        assert float(np.linalg.norm(np.array(k["position_m"]) - truth[tid][:3, 3])) < 0.004
+        assert len(k["orientation_xyzw"]) == 4
+
+
+def test_detect_cli_synthetic_scene_in_the_robot_frame(tmp_path):
+    spec = _one_tag_scene(size=0.03, tag_id=13)
+    spec.tags.append(SceneTag(14, 0.03, spec.tags[0].T.copy()))
+    spec.tags[1].T[:3, 3] = [0.45, -0.06, 0.0]
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(spec.to_dict()))
+    r = _cli("detect", "--camera", "synthetic", str(path), "--task", "stack", "--json")
+    assert r.returncode == 0, r.stderr
+    got = {k["tag_id"]: np.array(k["position_m"]) for k in json.loads(r.stdout)}
+    assert float(np.linalg.norm(got[13] - [0.52, 0.03, 0.0])) < 0.003
+    assert float(np.linalg.norm(got[14] - [0.45, -0.06, 0.0])) < 0.003
+    # the keypoint file is what `hybridctl transport --targets` reads
+    from hybridctl.transport.io import load_keypoints
+
+    (tmp_path / "kp.json").write_text(r.stdout)
+    assert [k.tag_id for k in load_keypoints(str(tmp_path / "kp.json"))] == [13, 14]
+
+
+def test_commands_without_a_camera_say_so_and_fail(tmp_path):
+    r = _cli("detect", "--camera", "realsense", "--tag-size", "0.05", cwd=str(tmp_path))
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr
+    assert "RealSense" in r.stderr or "pyrealsense2" in r.stderr
+    r = _cli("detect", "--tag-size", "0.05", "--camera", "playback", str(tmp_path / "none.db3"))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    r = _cli("calibrate", "--robot", "192.0.2.1", "--camera", "realsense", cwd=str(tmp_path))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+
+
+def test_calibrate_cli_on_the_simulated_rig_then_check(tmp_path):
+    out = str(tmp_path / "he.json")
+    r = _cli("calibrate", "--sim", "--poses", "8", "--frames", "2", "-o", out, timeout=200)
+    assert r.returncode == 0, r.stderr
+    d = json.load(open(out))
+    assert d["simulated_error_mm"] <= 1.0 and d["simulated_error_deg"] <= 0.2
+    assert d["camera_serial"] and d["poses"] == 8
+    r = _cli("calibrate", "--sim", "--poses", "3", "--frames", "2", "--seed", "7", "--check", out, timeout=200)
+    assert r.returncode == 0, r.stderr
+    assert "stays within" in r.stdout
+
+
+# --- RealSense recordings ------------------------------------------------------------------
+
+_RS_MISSING = realsense_available()
+
+
+@pytest.mark.skipif(_RS_MISSING is not None, reason=f"pyrealsense2 unavailable: {_RS_MISSING}")
+def test_realsense_recording_plays_back_through_the_real_pipeline(tmp_path):
+    from hybridctl.perception.camera import RealSenseCamera, record
+
+    spec = random_table_scene(np.random.default_rng(777), {5: 0.05, 6: 0.05})
+    spec.intr = Intrinsics(640, 480, 431.5, 431.0, 318.2, 241.7)
+    src = SceneCamera(spec)
+    path = str(tmp_path / "scene.db3")
+    assert record(path, src, 6) == 6
+    cam = RealSenseCamera(playback=path)
+    try:
+        assert (cam.intr.fx, cam.intr.cx, cam.intr.cy) == pytest.approx((431.5, 318.2, 241.7), abs=1e-3)
+        assert cam.serial == "synthetic-scene"
+        kps, frame = detect(cam, _cfg(0.05), 5)
+        with pytest.raises(PerceptionError, match="no more frames"):
+            for _ in range(10):
+                cam.grab()
+    finally:
+        cam.close()
+    truth = src.truth_cam_T_tag()
+    assert sorted(k.tag_id for k in kps) == [5, 6]
+    for k in kps:
+        assert float(np.linalg.norm(k.position - truth[k.tag_id][:3, 3])) < 0.003
+    # and through the command line
+    r = _cli("detect", "--camera", "playback", path, "--tag-size", "0.05", "--frames", "3", "--json")
+    assert r.returncode == 0, r.stderr
+    assert sorted(k["tag_id"] for k in json.loads(r.stdout)) == [5, 6]
