@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 
-.PHONY: demo test lint typecheck unit hil-quick fuzz bench hil clean
+.PHONY: demo test lint typecheck unit test-fr3 hil-quick fuzz bench hil clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,7 +30,20 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 unit: $(STAMP) $(WASM)
-	$(PY) -m pytest
+	$(PY) -m pytest --ignore=host/tests/test_fr3_sim.py
+
+# the FR3 adapter against franky-sim: a large install of its own (MuJoCo, Pinocchio). If it
+# cannot install here, the tests run anyway and are reported as skipped with pip's reason.
+FR3STAMP := $(VENV)/.fr3-sim-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+$(FR3STAMP): $(STAMP)
+	@rm -f $(VENV)/.fr3-sim-*
+	@if $(PY) -m pip install -q -e '.[fr3-sim]' > $(VENV)/fr3-install.log 2>&1; then touch $@; \
+	else echo "franky-sim did not install (see $(VENV)/fr3-install.log); the FR3 tests will skip"; tail -3 $(VENV)/fr3-install.log; fi
+
+test-fr3: $(STAMP)
+	@$(MAKE) --no-print-directory $(FR3STAMP) || true
+	@if [ -f $(FR3STAMP) ]; then HYBRIDCTL_REQUIRE_FR3_SIM=1 $(PY) -m pytest host/tests/test_fr3_sim.py -rs; \
+	else $(PY) -m pytest host/tests/test_fr3_sim.py -rs; fi
 
 fuzz: $(STAMP)
 	$(PY) tools/fuzz_protocol.py --seconds 60
@@ -44,7 +57,7 @@ hil: $(STAMP)
 	$(PY) -m pytest hil_tests -p no:cacheprovider --runtime cpython --soak-s 60 --report hil-report-cpython.json
 	$(PY) -m pytest hil_tests -p no:cacheprovider --runtime micropython --soak-s 60 --report hil-report-micropython.json
 
-test: lint typecheck unit hil-quick
+test: lint typecheck unit test-fr3 hil-quick
 
 bench: $(STAMP)
 	@for b in tools/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -285,7 +285,7 @@ def _rig_options(fn):
                 help="with --sim: the interpreter that runs the firmware",
             ),
             click.option("--board", "board_port", help="the board's serial port (hardware)"),
-            click.option("--robot", "robot_host", help="the Panda's address (hardware)"),
+            click.option("--robot", "robot_host", help="the arm's address: a Panda, or fr3:ADDRESS for an FR3 (hardware)"),
             click.option("--camera", default="realsense", show_default=True, help="realsense, or playback:FILE (hardware)"),
             click.option("--calibration", default="hand_eye.json", show_default=True, help="ee_T_cam from `hybridctl calibrate`"),
             click.option("--seed", type=int, default=1, show_default=True, help="with --sim: the random scene"),

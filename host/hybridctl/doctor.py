@@ -43,6 +43,7 @@ def checks() -> list[tuple[bool, str]]:
             out.append((ms <= 1, f"{p}: FTDI latency timer {ms} ms" + ("" if ms <= 1 else f" (set 1: echo 1 | sudo tee {lt})")))
     for mod, what in (
         ("panda_py", "Franka Panda (pip install 'hybridctl[franka]')"),
+        ("franky", "Franka Research 3 (pip install 'hybridctl[fr3]')"),
         ("pyrealsense2", "RealSense (pip install 'hybridctl[realsense]')"),
         ("pupil_apriltags", "AprilTag detection"),
         ("cv2", "OpenCV (hand-eye calibration)"),

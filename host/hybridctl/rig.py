@@ -153,7 +153,13 @@ class HardwareRig(Rig):
         self.board = BoardClient(open_link(board_port)).open()
         try:
             self.board.connect()
-            self.robot = PandaRobot(robot_host, SafetyLimits(task.workspace_low, task.workspace_high))
+            limits = SafetyLimits(task.workspace_low, task.workspace_high)
+            if robot_host.startswith("fr3:"):  # the FR3 through franky; a bare address is a Panda
+                from .robot.fr3 import FR3Robot
+
+                self.robot = FR3Robot(robot_host[4:], limits)
+            else:
+                self.robot = PandaRobot(robot_host.removeprefix("panda:"), limits)
             self.robot.connect()
             self.robot.configure(task.tcp_m, task.load_kg, task.load_com_m)
             self.camera = open_camera(camera)
