@@ -71,8 +71,14 @@ def main():
         "  run start -> first motion command: %.3f s (detection + transport %.1f ms + preflight)"
         % (r.t_first_motion_s, r.t_transport_ms)
     )
-    ok = r.loop.jitter_ms["p99"] <= 2.0 and np.percentile(skew, 99) <= 2.0 and r.t_first_motion_s <= 1.0
-    print("  goals (p99 jitter <= 2 ms, skew <= 2 ms, first motion <= 1 s): %s" % ("met" if ok else "NOT all met"))
+    ok = (
+        max(r.loop.jitter_ms["p99"], tr.loop.jitter_ms["p99"]) <= 2.0
+        and np.percentile(skew, 99) <= 2.0
+        and r.t_first_motion_s <= 1.0
+    )
+    print(
+        "  goals (p99 jitter <= 2 ms in teach and run, skew <= 2 ms, first motion <= 1 s): %s" % ("met" if ok else "NOT all met")
+    )
     return 0
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -64,6 +65,17 @@ def _record_state(rec: Recorder, clock: _Clock, st: State) -> None:
     rec.buttons(t, f["buttons"])
 
 
+def _background_priority(nice: int = 10) -> None:
+    """Lower this thread's scheduling priority (Linux schedules threads by their own nice
+    value). Detection is background work that can take a whole core; on a 2-core machine
+    under CFS it otherwise delays the 50 Hz loop's wake-up by a time slice (4 ms measured in
+    tools/bench_rig.py). Lowering a priority needs no privileges; elsewhere this does nothing."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (AttributeError, OSError):
+        pass
+
+
 class CameraStreamer:
     """Tag detection in its own thread at the camera's rate; each detection is recorded at
     its frame's time, in the base frame with the arm pose at that time (never re-timed)."""
@@ -91,6 +103,7 @@ class CameraStreamer:
     def _run(self) -> None:
         period = 1.0 / self.rate
         task = self.rig.task
+        _background_priority()
         try:
             while not self._stop.is_set():
                 t0 = time.perf_counter()
