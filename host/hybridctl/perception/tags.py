@@ -183,8 +183,10 @@ def to_keypoints(
 
 
 # families probed when the expected tags are missing; not tagStandard52h13 (its decoder
-# takes 18 s to build) nor tagCircle49h12 (pupil-apriltags 1.0.4 corrupts its heap with it)
-OTHER_FAMILIES = ("tag25h9", "tagStandard41h12", "tagCircle21h7", "tag16h5")
+# takes 18 s to build), nor tagCircle49h12 and tag16h5: pupil-apriltags 1.0.4 corrupts the
+# process heap with them (glibc aborts with "mismatching next->prev_size", or a later
+# free segfaults), checked with MALLOC_CHECK_=3
+OTHER_FAMILIES = ("tag25h9", "tagStandard41h12", "tagCircle21h7")
 _PROBES: dict[str, object] = {}
 
 
