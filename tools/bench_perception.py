@@ -5,7 +5,7 @@
 Rendered table scenes (three tags, camera at 0.3-0.6 m, tilted up to 25 deg), clean
 (no noise, no blur) and noisy (blur 0.6 px, noise 2 grey levels, darker), with 5 cm and
 3 cm tags; for pupil-apriltags' default settings (quad_decimate 2, no blur) and for the settings
-hybridctl uses (quad_decimate 1, quad_sigma 0.6, decision margin >= 20), in the same run.
+hybridctl uses (quad_decimate 1, no blur, decision margin >= 20), in the same run.
 A second pass at 0.6-0.85 m (the simulated rig's look pose) shows why no decimation. Errors are per
 tag from a single frame (the rig averages 5, which shrinks the noise part).
 """

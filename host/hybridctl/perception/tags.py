@@ -58,18 +58,17 @@ def tag_corners(size_m: float) -> np.ndarray:
 class TagDetector:
     """pupil-apriltags with settings that suit 2-5 cm tags at 0.3-0.8 m.
 
-    Chosen with tools/bench_perception.py and rendered noisy frames: no decimation (at
-    0.6-0.85 m a 3 cm tag is 15-20 px wide, and decimating by 1.5 or 2 loses a fifth to a
-    half of them), with a light Gaussian blur before quad detection (quad_sigma 0.6) so
-    that sensor noise does not produce thousands of candidate quads: half the time of no
-    blur, every tag still found. The library's defaults (decimate 2, no blur) are faster
-    on near, large tags and miss small far ones (BENCHMARKS.md)."""
+    No decimation: at 0.6-0.85 m a 3 cm tag is 15-20 px wide, and decimating by 1.5 or 2
+    loses a fifth to a half of them (tools/bench_perception.py). A Gaussian blur before quad
+    detection (quad_sigma 0.6) halves the time on noisy frames, but `make demo` then missed
+    one far tag in a random scene, so it stays off by default: a missing keypoint stops a
+    run, a slower camera thread does not."""
 
     def __init__(
         self,
         family: str = "tag36h11",
         quad_decimate: float = 1.0,
-        quad_sigma: float = 0.6,
+        quad_sigma: float = 0.0,
         nthreads: int = 1,
         min_margin: float = 20.0,
         max_hamming: int = 0,
