@@ -57,6 +57,7 @@ def main():
         skew.append(abs(s.host_us - true) / 1000)
         naive.append(abs(s.received_us - true) / 1000)
     print("bench_rig (simulated rig: board under MicroPython, simulated Panda, synthetic camera + detection)")
+    print("  loop scheduling: %s" % tr.loop.realtime)
     print("  teach loop 50 Hz: period jitter %s ms, %d overruns" % (pct_d(tr.loop.jitter_ms), tr.loop.overruns))
     print(
         "  run loop   50 Hz: period jitter %s ms, %d overruns in %d steps"

@@ -228,6 +228,9 @@ class BoardClient:
         return seq
 
     def _read_loop(self) -> None:
+        from .loop import helper_priority
+
+        helper_priority()  # the stream is timed on arrival, the clock model's input
         while not self._stop.is_set():
             try:
                 data = self.link.read(0.05)
@@ -278,6 +281,9 @@ class BoardClient:
             self._replies.put(m)
 
     def _keepalive_loop(self) -> None:
+        from .loop import helper_priority
+
+        helper_priority()
         last_sync = 0.0
         while not self._stop.wait(0.05):
             if self.lost is not None:

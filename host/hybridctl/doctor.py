@@ -41,6 +41,25 @@ def checks() -> list[tuple[bool, str]]:
         if os.path.exists(lt):
             ms = int(open(lt).read().strip() or 0)
             out.append((ms <= 1, f"{p}: FTDI latency timer {ms} ms" + ("" if ms <= 1 else f" (set 1: echo 1 | sudo tee {lt})")))
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+        rt_ok = os.geteuid() == 0 or soft == resource.RLIM_INFINITY or soft >= 10
+        out.append(
+            (
+                rt_ok,
+                "real-time priority for the 50 Hz loops: "
+                + (
+                    "permitted"
+                    if rt_ok
+                    else f"not permitted (RLIMIT_RTPRIO {soft}); add '@realtime - rtprio 99' to /etc/security/limits.conf "
+                    "and your user to the realtime group, as libfranka's setup does"
+                ),
+            )
+        )
+    except (ImportError, AttributeError, ValueError):
+        pass
     for mod, what in (
         ("panda_py", "Franka Panda (pip install 'hybridctl[franka]')"),
         ("franky", "Franka Research 3 (pip install 'hybridctl[fr3]')"),

@@ -212,6 +212,9 @@ class Emulator:
             self._proc.stdin.flush()
 
     def _relay_in(self) -> None:
+        from .loop import helper_priority
+
+        helper_priority()  # the wire between board and host
         import select
 
         while not self._stop.is_set():
@@ -228,6 +231,9 @@ class Emulator:
                 return
 
     def _relay_out(self) -> None:
+        from .loop import helper_priority
+
+        helper_priority()  # the wire between board and host
         assert self._proc is not None and self._proc.stdout is not None
         while True:
             data = self._proc.stdout.read1(4096) if hasattr(self._proc.stdout, "read1") else self._proc.stdout.read(64)

@@ -3,11 +3,22 @@
 Deadlines sit on a fixed grid (no drift); a step that overruns is counted and the loop
 skips to the next free slot rather than bunching steps. Timing of every step is kept
 for the end-of-run report (period jitter, step cost, overruns).
+
+Where the system permits it, the loop's thread runs under SCHED_FIFO while the loop runs
+(as libfranka's own control thread does; a Franka workstation grants real-time priority
+to its users through /etc/security/limits.conf). The loop sleeps most of each period, so
+it takes little from the other threads, but when it wakes it no longer waits for the
+scheduler to preempt the camera's detection or the board emulator: on this 2-core
+machine, with both saturating it, that wait was the teach loop's 2-5 ms p99 jitter. Where
+the priority is not permitted the loop runs as before and its report says so.
+HYBRIDCTL_RT_PRIORITY=0 turns it off; any other value is the FIFO priority (default 10).
 """
 
 from __future__ import annotations
 
+import os
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -24,13 +35,54 @@ class LoopReport:
     period_ms: dict = field(default_factory=dict)
     jitter_ms: dict = field(default_factory=dict)
     step_ms: dict = field(default_factory=dict)
+    realtime: str = "off"  # "SCHED_FIFO n", or why not
 
     def line(self) -> str:
         j = self.jitter_ms
         return (
             f"{self.name}: {self.steps} steps at {self.rate_hz:g} Hz, period jitter p50 {j.get('p50', 0):.2f} / p99 {j.get('p99', 0):.2f} "
             f"/ max {j.get('max', 0):.2f} ms, step p99 {self.step_ms.get('p99', 0):.2f} ms, {self.overruns} overruns"
+            f" (scheduling: {self.realtime})"
         )
+
+
+def _enter_realtime(offset: int = 0) -> tuple[str, tuple[int, int, os.sched_param] | None]:
+    """SCHED_FIFO for the calling thread if permitted: (description, what to restore).
+    `offset` places a thread relative to the loops' priority (-1: just below)."""
+    try:
+        prio = int(os.environ.get("HYBRIDCTL_RT_PRIORITY", "10"))
+    except ValueError:
+        prio = 10
+    prio = prio + offset if prio > 0 else 0
+    if prio <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "normal (real-time priority off)", None
+    tid = threading.get_native_id()
+    try:
+        policy, param = os.sched_getscheduler(tid), os.sched_getparam(tid)
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+    except (OSError, AttributeError) as e:
+        return f"normal (SCHED_FIFO not permitted: {getattr(e, 'strerror', e)}; see README)", None
+    return f"SCHED_FIFO {prio}", (tid, policy, param)
+
+
+def helper_priority() -> str:
+    """Call at the start of a thread that shares the interpreter with a RateLoop (board
+    reader, recorder, camera hand-off, simulated arm, ...): when permitted it runs at a
+    real-time priority just below the loops'. A thread at normal priority can be
+    descheduled by other processes while it holds the interpreter lock, and the loop then
+    waits for it however high its own priority is; CPU-heavy work belongs in another
+    process (perception/worker.py), not in such a thread."""
+    return _enter_realtime(offset=-1)[0]
+
+
+def _leave_realtime(saved: tuple[int, int, os.sched_param] | None) -> None:
+    if saved is None:
+        return
+    tid, policy, param = saved
+    try:
+        os.sched_setscheduler(tid, policy, param)
+    except OSError:
+        pass
 
 
 def _stats(a: np.ndarray) -> dict:
@@ -50,6 +102,7 @@ class RateLoop:
         self.starts: list[float] = []
         self.costs: list[float] = []
         self.overruns = 0
+        self.realtime = "not run"
         self._stop = False
 
     def stop(self) -> None:
@@ -63,9 +116,11 @@ class RateLoop:
         would otherwise delay the loop's wake-up by up to 5 ms."""
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(min(old_switch, 0.0005))
+        self.realtime, saved = _enter_realtime()
         try:
             yield from self._run(steps, duration_s)
         finally:
+            _leave_realtime(saved)
             sys.setswitchinterval(old_switch)
 
     def _run(self, steps: int | None, duration_s: float | None) -> Iterator[int]:
@@ -96,5 +151,12 @@ class RateLoop:
         periods = np.diff(s) * 1e3
         jitter = np.abs(periods - self.period * 1e3)
         return LoopReport(
-            self.name, self.rate, len(s), self.overruns, _stats(periods), _stats(jitter), _stats(np.array(self.costs) * 1e3)
+            self.name,
+            self.rate,
+            len(s),
+            self.overruns,
+            _stats(periods),
+            _stats(jitter),
+            _stats(np.array(self.costs) * 1e3),
+            self.realtime,
         )

@@ -104,6 +104,9 @@ class Recorder:
         self._flusher.start()
 
     def _flush_loop(self) -> None:
+        from .loop import helper_priority
+
+        helper_priority()  # it holds the interpreter lock while it serialises chunks
         while not self._stop.wait(self._flush_interval):
             try:
                 self.flush()

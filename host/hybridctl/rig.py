@@ -76,6 +76,39 @@ class Rig:
             "task_config": {"toml": self.task.text},
         }
 
+    _worker: Any = None
+
+    def detection_worker(self):
+        """The child process the camera stream detects in (started on first use), or None
+        where it cannot start (then the stream detects in its own thread)."""
+        w = getattr(self, "_worker", None)
+        if w is None and not getattr(self, "_worker_failed", False):
+            from .perception.worker import DetectConfig, DetectionProcess
+
+            cam = self.camera
+            cfg = DetectConfig(
+                cam.intr,
+                self.task.sizes,
+                self.task.names,
+                self.task.offsets,
+                self.ee_T_cam,
+                {"family": self.detector.family},
+                getattr(cam, "noise_std", 2.0),
+                getattr(cam, "blur_px", 0.6),
+                int(getattr(cam, "seed", 0)) + 1,
+            )
+            try:
+                w = self._worker = DetectionProcess(cfg)
+            except (OSError, PerceptionError):
+                self._worker_failed = True  # detect in the stream's own thread instead
+        return w
+
+    def _close_worker(self) -> None:
+        w = getattr(self, "_worker", None)
+        if w is not None:
+            w.close()
+            self._worker = None
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -130,6 +163,7 @@ class SimRig(Rig):
         self.emulator.release(button)
 
     def close(self) -> None:
+        self._close_worker()
         b = getattr(self, "board", None)
         if b is not None:
             b.close()
@@ -169,6 +203,7 @@ class HardwareRig(Rig):
             raise
 
     def close(self) -> None:
+        self._close_worker()
         try:
             self.board.close()
         finally:

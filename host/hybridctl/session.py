@@ -25,7 +25,7 @@ import numpy as np
 
 from .board import BoardError, State
 from .link import LinkLost
-from .loop import LoopReport, RateLoop
+from .loop import LoopReport, RateLoop, helper_priority
 from .perception.tags import PerceptionError, keypoints_from_frames
 from .recording import Recorder
 from .rig import Rig
@@ -103,27 +103,42 @@ class CameraStreamer:
     def _run(self) -> None:
         period = 1.0 / self.rate
         task = self.rig.task
-        _background_priority()
+        cam = self.rig.camera
         try:
+            worker = self.rig.detection_worker()
+            if worker is None:
+                _background_priority()  # detecting here: background work
+            else:
+                # only passing frames and writing keypoints: like every thread that shares
+                # the interpreter lock with the loop, just below its priority (loop.py)
+                helper_priority()
             while not self._stop.is_set():
                 t0 = time.perf_counter()
-                img, t_us, pose = self.rig.camera.grab()
-                kps = keypoints_from_frames(
-                    [(img, t_us, pose)],
-                    self.rig.camera.intr,
-                    self.rig.detector,
-                    None,
-                    task.sizes,
-                    None,
-                    task.names,
-                    self.rig.ee_T_cam,
-                    task.offsets,
-                    require=False,
-                )
-                for k in kps:
-                    self.rec.keypoint(self.clock.ns(t_us), k.tag_id, k.position, k.orientation_xyzw)
+                if worker is not None and hasattr(cam, "render_job"):
+                    t_us, pose, tags = cam.render_job()  # rendered in the worker too
+                    found = worker.detect("render", t_us, pose, tags)
+                elif worker is not None:
+                    img, t_us, pose = cam.grab()
+                    found = worker.detect("image", t_us, pose, img)
+                else:
+                    img, t_us, pose = cam.grab()
+                    kps = keypoints_from_frames(
+                        [(img, t_us, pose)],
+                        cam.intr,
+                        self.rig.detector,
+                        None,
+                        task.sizes,
+                        None,
+                        task.names,
+                        self.rig.ee_T_cam,
+                        task.offsets,
+                        require=False,
+                    )
+                    found = [(k.tag_id, k.position, k.orientation_xyzw) for k in kps]
+                for tag_id, position, quat in found:
+                    self.rec.keypoint(self.clock.ns(t_us), tag_id, position, quat)
                 self.frames += 1
-                self.detections += len(kps)
+                self.detections += len(found)
                 self.latency_ms.append((now_us() - t_us) / 1000)
                 left = period - (time.perf_counter() - t0)
                 if left > 0:

@@ -329,3 +329,20 @@ def test_realsense_recording_plays_back_through_the_real_pipeline(tmp_path):
     r = _cli("detect", "--camera", "playback", path, "--tag-size", "0.05", "--frames", "3", "--json")
     assert r.returncode == 0, r.stderr
     assert sorted(k["tag_id"] for k in json.loads(r.stdout)) == [5, 6]
+
+
+def test_detectors_can_be_created_and_destroyed_without_heap_corruption():
+    # pupil-apriltags frees the families before the detector (see tags.make_detector);
+    # glibc's own heap checks catch the corruption in a child process if it comes back
+    code = (
+        "import gc, numpy as np\n"
+        "from hybridctl.perception.tags import make_detector\n"
+        "img = np.full((120, 160), 110, np.uint8)\n"
+        "for fam in ('tag16h5', 'tag36h11', 'tagCircle49h12') * 3:\n"
+        "    d = make_detector(families=fam); d.detect(img); del d; gc.collect()\n"
+        "print('ok')\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env={**os.environ, "MALLOC_CHECK_": "3"}
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-500:]

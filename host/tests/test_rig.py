@@ -105,3 +105,60 @@ def test_ctrl_c_mid_teach_leaves_a_readable_recording(tmp_path):
     assert "finalised" in err
     rec = read_recording(out)
     assert rec.complete and len(rec.topic("/tool/pose").t_ns) > 30
+
+
+def test_detection_process_matches_detection_in_thread():
+    # the camera stream's child process renders and detects what the thread would
+    from hybridctl import task as T
+    from hybridctl.perception.tags import TagDetector, keypoints_from_frames
+    from hybridctl.perception.worker import DetectConfig, DetectionProcess
+    from hybridctl.robot.sim import SimPanda
+    from hybridctl.sim.scene import EE_T_CAM, SyntheticCamera, demo_scene
+
+    task = T.load("stack")
+    robot = SimPanda()
+    robot.connect()
+    try:
+        robot.start_impedance()
+        robot.move_to(task.look_pos, np.array([1.0, 0.0, 0.0, 0.0]), speed_m_s=0.5)
+        cam = SyntheticCamera(robot, demo_scene(task), noise_std=0.0, blur_px=0.0)
+        cfg = DetectConfig(cam.intr, task.sizes, task.names, task.offsets, EE_T_CAM, {}, 0.0, 0.0, 1)
+        w = DetectionProcess(cfg)
+        try:
+            t_us, pose, tags = cam.render_job()
+            got = w.detect("render", t_us, pose, tags)
+            img = cam.grab()[0]
+            from_image = w.detect("image", t_us, pose, img)
+        finally:
+            w.close()
+        assert w.proc.returncode == 0
+        want = keypoints_from_frames([(img, t_us, pose)], cam.intr, TagDetector(), None, task.sizes, None, task.names, EE_T_CAM)
+        assert sorted(k[0] for k in got) == sorted(k.tag_id for k in want) == [13, 14]
+        for (tid, p, _q), (tid2, p2, _q2) in zip(sorted(got, key=lambda k: k[0]), sorted(from_image, key=lambda k: k[0])):
+            assert tid == tid2 and float(np.linalg.norm(p - p2)) < 1e-4  # noise-free; the arm settles by microns
+        for k in want:
+            p = dict((g[0], g[1]) for g in got)[k.tag_id]
+            assert float(np.linalg.norm(p - k.position)) < 1e-4
+    finally:
+        robot.disconnect()
+
+
+def test_loop_real_time_priority_is_reported_and_optional(monkeypatch):
+    from hybridctl.loop import RateLoop
+
+    monkeypatch.setenv("HYBRIDCTL_RT_PRIORITY", "0")
+    loop = RateLoop(200.0, "t")
+    for _ in loop.run(steps=3):
+        pass
+    assert "off" in loop.report().realtime
+    monkeypatch.setenv("HYBRIDCTL_RT_PRIORITY", "5")
+    loop = RateLoop(200.0, "t")
+    for _ in loop.run(steps=3):
+        pass
+    rt = loop.report().realtime
+    assert rt == "SCHED_FIFO 5" or "not permitted" in rt
+    # the thread's scheduling is restored afterwards
+    import os
+    import threading
+
+    assert os.sched_getscheduler(threading.get_native_id()) == os.SCHED_OTHER

@@ -74,13 +74,13 @@ class TagDetector:
         max_hamming: int = 0,
     ) -> None:
         try:
-            from pupil_apriltags import Detector
+            import pupil_apriltags  # noqa: F401
         except ImportError as e:  # pragma: no cover - a dependency of the package
             raise PerceptionError("pupil-apriltags is missing: pip install pupil-apriltags") from e
         self.family = family
         self.min_margin = min_margin
         self.max_hamming = max_hamming
-        self.det = Detector(
+        self.det = make_detector(
             families=family, nthreads=nthreads, quad_decimate=quad_decimate, quad_sigma=quad_sigma, refine_edges=1
         )
         # the C detector is not thread-safe: the camera thread and the main thread share it
@@ -181,26 +181,42 @@ def to_keypoints(
     return out
 
 
-# families probed when the expected tags are missing; not tagStandard52h13 (its decoder
-# takes 18 s to build), nor tagCircle49h12 and tag16h5: pupil-apriltags 1.0.4 corrupts the
-# process heap with them (glibc aborts with "mismatching next->prev_size", or a later
-# free segfaults), checked with MALLOC_CHECK_=3
-OTHER_FAMILIES = ("tag25h9", "tagStandard41h12", "tagCircle21h7")
+# families probed when the expected tags are missing; not tagStandard52h13, whose decoder
+# takes 18 s to build
+OTHER_FAMILIES = ("tag25h9", "tag16h5", "tagStandard41h12", "tagCircle21h7")
 _PROBES: dict[str, object] = {}
+
+
+def make_detector(**kwargs):
+    """A pupil_apriltags.Detector that is safe to destroy.
+
+    pupil-apriltags 1.0.4 frees a detector's tag families before the detector, and the
+    AprilTag library's apriltag_detector_destroy then writes into the freed families
+    (quick_decode_uninit clears their impl pointer): a heap corruption that glibc reports
+    as "mismatching next->prev_size" for tag16h5 and tagCircle49h12, and that for
+    tag36h11 showed as a segfault in a later Detector.__del__ in the test suite
+    (reproduced with MALLOC_CHECK_=3 and a create/destroy loop; upstream: the open
+    pull request pupil-labs/apriltags#65 reverses the order). Taking the families out
+    of the wrapper's own list leaves them to the detector's destroy, which then finds them
+    valid; the family tables (a few kB) are kept alive instead of freed."""
+    from pupil_apriltags import Detector
+
+    det = Detector(**kwargs)
+    det._hybridctl_families = det.tag_families
+    det.tag_families = {}
+    return det
 
 
 def probe_families(gray: np.ndarray, family: str = "tag36h11") -> dict[str, list[int]]:
     """Tags of other families in an image (hamming 0, a clear margin): for the error that
     says the printed tags are not the family the system looks for."""
-    from pupil_apriltags import Detector
-
     out: dict[str, list[int]] = {}
     for fam in OTHER_FAMILIES:
         if fam == family:
             continue
         try:
             if fam not in _PROBES:
-                _PROBES[fam] = Detector(families=fam, quad_decimate=1.0)
+                _PROBES[fam] = make_detector(families=fam, quad_decimate=1.0)
             found = _PROBES[fam].detect(gray)  # type: ignore[attr-defined]
         except (RuntimeError, ValueError):  # pragma: no cover - a family the build lacks
             continue

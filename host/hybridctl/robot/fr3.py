@@ -214,6 +214,9 @@ class FR3Robot(Robot):
         return a_p + (b_p - a_p) * s, q, v
 
     def _interpolate(self) -> None:
+        from ..loop import helper_priority
+
+        helper_priority()
         fr = _franky()
         nxt = time.perf_counter()
         try:

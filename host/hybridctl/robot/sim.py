@@ -129,6 +129,9 @@ class SimPanda(Robot):
         return a_p + (b_p - a_p) * s, q
 
     def _run(self) -> None:
+        from ..loop import helper_priority
+
+        helper_priority()  # it stands for the robot's own controller, another machine
         next_t = time.perf_counter()
         while not self._stop.is_set():
             next_t += self.dt

@@ -109,7 +109,15 @@ class SyntheticCamera:
         self.noise_std = noise_std
         self.blur_px = blur_px
         self.rng = np.random.default_rng(seed)
+        self.seed = seed
         self.serial = "synthetic-0001"
+
+    def render_job(self) -> tuple[float, np.ndarray, list[tuple[int, float, np.ndarray]]]:
+        """What a detection process needs to render the frame grab() would: the time, the
+        arm pose at that time, and the tags (id, size, base_T_tag)."""
+        p = self.robot.pose()
+        tags = [(i, self.scene.sizes[i], self.scene.tag_pose(i)) for i in self.scene.objects]
+        return p.t_us, pose_matrix(p.pos, p.quat), tags
 
     def grab(self) -> tuple[np.ndarray, float, np.ndarray]:
         """(image, host time in us, base_T_ee at that time)."""
@@ -169,6 +177,9 @@ class VirtualDemonstrator:
                 time.sleep(delay)
 
     def _run(self) -> None:
+        from ..loop import helper_priority
+
+        helper_priority()  # the person's hand: not to be starved by the detection process
         try:
             held: list[int] = []
             p = self.robot.pose().pos

@@ -1,0 +1,168 @@
+"""Tag detection (and the synthetic camera's rendering) in a child process.
+
+The camera stream runs beside the 50 Hz teach and run loops. In a thread of the same
+process, its CPU work (AprilTag detection, and on the simulated rig the rendering of each
+frame) delayed the loop's wake-ups: tools/bench_rig.py measured a teach-loop jitter p99 of
+2.8 ms with the camera at 15 Hz against 0.04 ms without it, about half from each. In a
+child process at a lower priority it takes neither the GIL nor precedence over the loop.
+
+A job is either an image (a real camera's frame, grabbed in the parent) or a render
+request (the synthetic camera: the arm pose and the scene; the child renders). Each job
+carries its frame's time and arm pose, and the keypoints come back with them, so nothing
+is re-timed.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class DetectConfig:
+    intr: Any  # render.Intrinsics
+    sizes: dict[int, float]
+    names: dict[int, str]
+    offsets: dict[int, np.ndarray]
+    ee_T_cam: np.ndarray
+    detector: dict  # TagDetector keyword arguments
+    noise_std: float = 2.0
+    blur_px: float = 0.6
+    seed: int = 0
+
+
+def _send(f, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    f.write(struct.pack("<I", len(data)) + data)
+    f.flush()
+
+
+def _recv(f):
+    head = f.read(4)
+    if len(head) < 4:
+        raise EOFError
+    (n,) = struct.unpack("<I", head)
+    data = f.read(n)
+    if len(data) < n:
+        raise EOFError
+    return pickle.loads(data)
+
+
+def _serve(inp, out) -> None:
+    try:
+        os.nice(10)
+    except (AttributeError, OSError):
+        pass
+    from .render import render
+    from .tags import TagDetector, keypoints_from_frames
+
+    cfg: DetectConfig = _recv(inp)
+    det = TagDetector(**cfg.detector)
+    rng = np.random.default_rng(cfg.seed)
+    _send(out, ("ready", None))
+    while True:
+        try:
+            job = _recv(inp)
+        except EOFError:
+            return
+        if job is None:
+            return
+        kind, t_us, base_T_ee, payload = job
+        try:
+            if kind == "render":
+                cam_T_base = np.linalg.inv(base_T_ee @ cfg.ee_T_cam)
+                tags = [(i, size, cam_T_base @ T) for i, size, T in payload]
+                img = render(tags, cfg.intr, blur_px=cfg.blur_px, noise_std=cfg.noise_std, rng=rng)
+            else:
+                img = payload
+            kps = keypoints_from_frames(
+                [(img, t_us, base_T_ee)],
+                cfg.intr,
+                det,
+                None,
+                cfg.sizes,
+                None,
+                cfg.names,
+                cfg.ee_T_cam,
+                cfg.offsets,
+                require=False,
+            )
+            _send(out, ("ok", [(k.tag_id, k.position, k.orientation_xyzw) for k in kps]))
+        except Exception as e:  # noqa: BLE001 - sent back and raised in the parent
+            _send(out, ("error", f"{type(e).__name__}: {e}"))
+
+
+class DetectionProcess:
+    """One child process (`python -m hybridctl.perception.worker`) serving detection jobs,
+    one at a time: call from one thread. A plain subprocess rather than multiprocessing,
+    whose spawn re-imports the parent's main module (a script, a test runner)."""
+
+    def __init__(self, cfg: DetectConfig, timeout: float = 60.0) -> None:
+        from .tags import PerceptionError
+
+        pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env = dict(os.environ)
+        env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hybridctl.perception.worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+        )
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self._in, self._out = self.proc.stdin, self.proc.stdout
+        _send(self._in, cfg)
+        status, _ = self._reply(timeout)
+        if status != "ready":
+            raise PerceptionError("the detection process did not start")
+
+    def _reply(self, timeout: float):
+        import select
+
+        from .tags import PerceptionError
+
+        r, _, _ = select.select([self._out], [], [], timeout)
+        if not r:
+            raise PerceptionError(f"the detection process gave no answer within {timeout:.0f} s")
+        try:
+            return _recv(self._out)
+        except EOFError:
+            raise PerceptionError(f"the detection process ended (exit code {self.proc.poll()})") from None
+
+    def detect(self, kind: str, t_us: float, base_T_ee: np.ndarray | None, payload, timeout: float = 10.0):
+        """[(tag_id, position, orientation_xyzw)] for one frame."""
+        from .tags import PerceptionError
+
+        _send(self._in, (kind, t_us, base_T_ee, payload))
+        status, value = self._reply(timeout)
+        if status != "ok":
+            raise PerceptionError(f"tag detection failed: {value}")
+        return value
+
+    def close(self) -> None:
+        try:
+            _send(self._in, None)
+            self._in.close()
+        except (OSError, ValueError):
+            pass
+        try:
+            self.proc.wait(timeout=2)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._out.close()
+
+
+if __name__ == "__main__":
+    # the replies get their own copy of stdout; fd 1 itself goes to stderr, so that anything
+    # a library prints (the AprilTag C code does) cannot corrupt them
+    _replies = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    _serve(sys.stdin.buffer, _replies)
