@@ -16,6 +16,7 @@ HYBRIDCTL_RT_PRIORITY=0 turns it off; any other value is the FIFO priority (defa
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import threading
@@ -116,11 +117,17 @@ class RateLoop:
         would otherwise delay the loop's wake-up by up to 5 ms."""
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(min(old_switch, 0.0005))
+        # collect now, then keep what survives out of the collector's generations while
+        # the loop runs: a full collection over a large heap (after plotting, say) would
+        # otherwise pause a step for milliseconds at whatever moment it is triggered
+        gc.collect()
+        gc.freeze()
         self.realtime, saved = _enter_realtime()
         try:
             yield from self._run(steps, duration_s)
         finally:
             _leave_realtime(saved)
+            gc.unfreeze()
             sys.setswitchinterval(old_switch)
 
     def _run(self, steps: int | None, duration_s: float | None) -> Iterator[int]:

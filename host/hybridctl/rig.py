@@ -148,6 +148,7 @@ class SimRig(Rig):
             self.camera = SyntheticCamera(self.robot, scene, seed=seed)
             self.detector = TagDetector()
             self.ee_T_cam = EE_T_CAM
+            self.detection_worker()  # its start-up before any loop runs
         except BaseException:
             self.close()
             raise
@@ -198,6 +199,7 @@ class HardwareRig(Rig):
             self.robot.configure(task.tcp_m, task.load_kg, task.load_com_m)
             self.camera = open_camera(camera)
             self.detector = TagDetector()
+            self.detection_worker()  # its start-up before any loop runs
         except BaseException:
             self.board.close()
             raise

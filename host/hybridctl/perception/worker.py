@@ -55,11 +55,14 @@ def _recv(f):
     return pickle.loads(data)
 
 
-def _serve(inp, out) -> None:
+def _low_priority() -> None:
     try:
         os.nice(10)
     except (AttributeError, OSError):
         pass
+
+
+def _serve(inp, out) -> None:
     from .render import render
     from .tags import TagDetector, keypoints_from_frames
 
@@ -115,6 +118,9 @@ class DetectionProcess:
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             env=env,
+            # low priority from the first instruction: its imports (numpy, OpenCV, the
+            # detector) take a second of CPU, which must not land on the 50 Hz loop
+            preexec_fn=_low_priority,
         )
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._in, self._out = self.proc.stdin, self.proc.stdout
