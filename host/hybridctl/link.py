@@ -122,26 +122,29 @@ class SerialLink(Link):
     def write(self, data: bytes) -> None:
         import serial
 
-        if self._ser is None:
+        ser = self._ser  # the reader thread may close the port while this writes
+        if ser is None:
             raise LinkLost(f"{self.port} is not open")
         try:
-            self._ser.write(data)
-        except (serial.SerialException, OSError) as e:
+            ser.write(data)
+        except (serial.SerialException, OSError, TypeError) as e:
+            # TypeError: a concurrent close() cleared the file descriptor mid-write (as in read)
             raise self._lost(e) from e
 
     def read(self, timeout: float) -> bytes:
         import serial
 
-        if self._ser is None:
+        ser = self._ser
+        if ser is None:
             raise LinkLost(f"{self.port} is not open")
         try:
-            self._ser.timeout = timeout
-            first = self._ser.read(1)
+            ser.timeout = timeout
+            first = ser.read(1)
             if not first:
                 return b""
-            self._ser.timeout = 0
-            waiting = self._ser.in_waiting
-            return first + (self._ser.read(waiting) if waiting else b"")
+            ser.timeout = 0
+            waiting = ser.in_waiting
+            return first + (ser.read(waiting) if waiting else b"")
         except (serial.SerialException, OSError, TypeError) as e:
             # pyserial raises SerialException "device reports readiness to read but returned
             # no data" when a pseudo-terminal's other end closes; TypeError when a concurrent
