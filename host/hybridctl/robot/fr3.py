@@ -230,7 +230,8 @@ class FR3Robot(Robot):
                 delay = nxt - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-                else:
+                else:  # behind: resynchronise, and let the threads below its priority run
+                    time.sleep(0.0002)
                     nxt = time.perf_counter()
         except Exception as e:  # noqa: BLE001 - surfaced to the caller on its next command
             self.error = _explain(e)

@@ -174,4 +174,7 @@ class SimPanda(Robot):
             if delay > 0:
                 time.sleep(delay)
             else:
+                # behind: resynchronise, and still sleep a little, because at a real-time
+                # priority a thread that never sleeps keeps everything below it off its core
+                time.sleep(0.0002)
                 next_t = time.perf_counter()
