@@ -192,19 +192,31 @@ def servo_group() -> None:
     """Servo set-up through a USB adapter (U2D2), with ROBOTIS's dynamixel-sdk."""
 
 
-def _servo_error(fn):
+def _errors_as_click(exception_types):
+    """A decorator: the library errors `exception_types()` returns (imported lazily, so
+    that `--help` stays fast) become click errors: the message, no traceback, exit 1."""
     import functools
 
-    @functools.wraps(fn)
-    def wrapper(*a, **k):
-        from .servo_tools import ServoToolError
+    def deco(fn):
+        @functools.wraps(fn)
+        def wrapper(*a, **k):
+            try:
+                return fn(*a, **k)
+            except exception_types() as e:
+                raise click.ClickException(str(e)) from None
 
-        try:
-            return fn(*a, **k)
-        except (ServoToolError, ValueError) as e:
-            raise click.ClickException(str(e)) from None
+        return wrapper
 
-    return wrapper
+    return deco
+
+
+def _servo_types():
+    from .servo_tools import ServoToolError
+
+    return (ServoToolError, ValueError)
+
+
+_servo_error = _errors_as_click(_servo_types)
 
 
 @servo_group.command("scan")
@@ -319,35 +331,20 @@ def _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibrati
     return task, HardwareRig(task, board_port, robot_host, calibration, camera)
 
 
-def _session_errors(fn):
-    import functools
+def _session_types():
+    from .board import BoardError
+    from .emulator import EmulatorError
+    from .link import LinkError
+    from .perception.tags import PerceptionError
+    from .recording import RecordingError
+    from .robot.base import RobotError
+    from .session import SessionError
+    from .transport.core import TransportError
 
-    @functools.wraps(fn)
-    def wrapper(*a, **k):
-        from .board import BoardError
-        from .emulator import EmulatorError
-        from .link import LinkError
-        from .perception.tags import PerceptionError
-        from .recording import RecordingError
-        from .robot.base import RobotError
-        from .session import SessionError
-        from .transport.core import TransportError
+    return (BoardError, LinkError, RobotError, PerceptionError, SessionError, TransportError, RecordingError, EmulatorError)
 
-        try:
-            return fn(*a, **k)
-        except (
-            BoardError,
-            LinkError,
-            RobotError,
-            PerceptionError,
-            SessionError,
-            TransportError,
-            RecordingError,
-            EmulatorError,
-        ) as e:
-            raise click.ClickException(str(e)) from None
 
-    return wrapper
+_session_errors = _errors_as_click(_session_types)
 
 
 @cli.command("teach")
@@ -494,20 +491,14 @@ def demo_cmd(task_name, runs, out_dir, seed, runtime) -> None:
         raise SystemExit(1)
 
 
-def _perception_errors(fn):
-    import functools
+def _perception_types():
+    from .perception.tags import PerceptionError
+    from .robot.base import RobotError
 
-    @functools.wraps(fn)
-    def wrapper(*a, **k):
-        from .perception.tags import PerceptionError
-        from .robot.base import RobotError
+    return (PerceptionError, RobotError)
 
-        try:
-            return fn(*a, **k)
-        except (PerceptionError, RobotError) as e:
-            raise click.ClickException(str(e)) from None
 
-    return wrapper
+_perception_errors = _errors_as_click(_perception_types)
 
 
 _CAMERA_HELP = "realsense, playback FILE or synthetic SCENE.json (also written playback:FILE)"
