@@ -70,10 +70,15 @@ class Bus:
                 src = self.chunk
                 n = self.uart.readinto(src, 64)
                 if not n:
-                    if clock.ticks_diff(clock.ticks_us(), t0) > budget:
+                    if clock.ticks_diff(clock.ticks_us(), t0) <= budget:
+                        continue
+                    # past the deadline; but if this code was paused after the empty read
+                    # (a garbage collection, an interrupt; a preempted emulator thread),
+                    # the reply may have arrived meanwhile: one last look before giving up
+                    n = self.uart.readinto(src, 64)
+                    if not n:
                         self.timeouts += 1
                         return TIMEOUT
-                    continue
             used = parser.feed(src, n)
             if used < n:
                 # bytes after a complete packet belong to the next one (a sync read's

@@ -65,6 +65,32 @@ def test_late_reply_times_out():
     assert bus.read(1, 0, 2) == (B.OK, 30)  # the stale late reply was discarded
 
 
+class _PausingUart:
+    """The first time the reply is not there yet, the firmware is paused for 10 ms (a
+    garbage collection on the board, a preempted thread in the emulator) while the reply
+    crosses the wire."""
+
+    def __init__(self, uart, clock):
+        self.uart, self.clock, self.paused = uart, clock, False
+
+    def write(self, buf, n):
+        return self.uart.write(buf, n)
+
+    def readinto(self, buf, n):
+        k = self.uart.readinto(buf, n)
+        if not k and not self.paused:
+            self.paused = True
+            self.clock.advance(10000)
+        return k
+
+
+def test_a_pause_past_the_deadline_still_reads_the_reply_that_arrived():
+    bus, servos, clock, uart = make()
+    bus._send(p2.read(bus.tx, 1, 0, 2))  # the stale-drain read happens before the pause
+    bus.uart = _PausingUart(uart, clock)
+    assert bus._status(1, 2) == B.OK and bus.timeouts == 0
+
+
 def test_overload_shutdown_and_reboot():
     bus, servos, clock, _ = make()
     bus.write(1, 64, 1, 1)
