@@ -46,6 +46,44 @@ def test_teach_records_three_streams_on_one_clock(taught):
     assert rec.metadata["hybridctl"]["firmware"] == "0.1.0" and "13" in rec.metadata["source_keypoints"]["json"]
     d = read_demo(out)
     assert [k.tag_id for k in d.source] == [13, 14]
+    # the path is the demonstrator's minimum-jerk profile (peak 0.41 m/s^2 in this task),
+    # however the threads were scheduled: a stall must not become a jolt that preflight
+    # then refuses (it once did on a loaded CI machine: 14.9 m/s^2)
+    assert _peak_acceleration(d.t, d.pos) < 1.5
+
+
+def _peak_acceleration(t, pos, dt=0.02):
+    tt = np.arange(t[0], t[-1], dt)
+    x = np.column_stack([np.interp(tt, t, pos[:, k]) for k in range(3)])
+    return float(np.linalg.norm(np.diff(x, 2, axis=0), axis=1).max() / dt**2)
+
+
+def test_the_simulated_arm_catches_up_on_a_stall_without_a_jolt():
+    from hybridctl.robot.sim import SimPanda
+    from hybridctl.sim.scene import DOWN
+
+    robot = SimPanda()
+    robot.connect()
+    try:
+        robot.teaching(True)
+        p0 = robot.pose().pos.copy()
+        t0 = time.perf_counter()
+        robot.hand_path = lambda t: (p0 + np.array([0.2 * max(0.0, t - t0), 0.0, 0.0]), DOWN)  # 0.2 m/s
+        samples = []
+        while time.perf_counter() - t0 < 0.6:
+            if 0.25 < time.perf_counter() - t0 < 0.3:
+                with robot._lock:  # the arm's thread kept off the CPU for 60 ms
+                    time.sleep(0.06)
+            p = robot.pose()
+            samples.append((p.t_us * 1e-6, *p.pos))
+            time.sleep(0.005)
+        a = np.unique(np.array(samples), axis=0)
+        steady = a[a[:, 0] > t0 + 0.2]  # past the grip's 30 ms lag taking up the motion
+        v = np.diff(steady[:, 1]) / np.diff(steady[:, 0])
+        # the poses read after the stall carry their own time and lie on the same motion
+        assert np.abs(v - 0.2).max() < 0.02, v
+    finally:
+        robot.disconnect()
 
 
 def test_run_in_a_new_scene_reaches_the_contacts(taught):

@@ -4,8 +4,13 @@ A thread at 1 kHz moves the tool centre point toward the current target as a cri
 damped mass-spring-damper (the Cartesian impedance: stiffness 1000 N/m on an effective
 3 kg gives 18 rad/s), the orientation by a first-order slerp. Streamed 50 Hz targets are
 interpolated linearly over their period, so the 1 kHz loop never sees a step. Readings
-lag the motion by one control cycle (1 ms). In teaching mode the arm follows a hand
-(`hand` attribute, moved by the virtual demonstrator) with the lag of a person's grip.
+lag the motion by one control cycle (1 ms) and carry the time of the cycle they describe.
+In teaching mode the arm follows a hand (`hand`, or `hand_path` as a function of time, set
+by the virtual demonstrator) with the lag of a person's grip.
+
+Simulated time is the wall clock: a cycle the thread could not run on time (a busy
+machine, the interpreter lock) is integrated late at its own time, so the motion is the
+same whatever the scheduling, as on the robot, whose controller is another machine.
 
 Not modelled: joint space (no IK, joint limits or singularities), gravity and load
 errors, contact forces, the real robot's reflexes beyond a velocity limit.
@@ -16,6 +21,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -26,7 +32,12 @@ HOME = (np.array([0.40, 0.0, 0.45]), np.array([1.0, 0.0, 0.0, 0.0]))  # tool poi
 
 
 def _now_us() -> float:
-    return time.perf_counter_ns() / 1000.0
+    return time.perf_counter() * 1e6  # the clock of the simulated cycles
+
+
+def _toward(q: np.ndarray, target: np.ndarray, a: float) -> np.ndarray:
+    """The fraction a of the way from q to target along the shorter arc."""
+    return slerp_at(np.array([q, target if np.dot(q, target) >= 0 else -target]), np.array([0]), np.array([a]))[0]
 
 
 class SimPanda(Robot):
@@ -42,6 +53,9 @@ class SimPanda(Robot):
         self.dt = 1.0 / rate_hz
         self.mode = "idle"  # idle (holding), teaching, impedance
         self.hand: tuple[np.ndarray, np.ndarray] | None = None
+        # or the hand as a function of time (perf-counter seconds -> pos, quat); it wins
+        self.hand_path: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None
+        self.max_catch_up = 250  # cycles integrated at once after a stall (0.25 s)
         self._seg = (self.pos.copy(), self.quat.copy(), self.pos.copy(), self.quat.copy(), 0.0, 0.02)  # from, to, t0, dur
         self._target = (self.pos.copy(), self.quat.copy())
         self._hist: list[Pose] = []
@@ -87,6 +101,7 @@ class SimPanda(Robot):
         with self._lock:
             self.mode = "teaching" if on else "idle"
             self.hand = (self.pos.copy(), self.quat.copy())
+            self.hand_path = None
             self._hold_here()
 
     def start_impedance(self, k_trans: float = 1000.0, k_rot: float = 35.0) -> None:
@@ -128,53 +143,60 @@ class SimPanda(Robot):
         q = slerp_at(np.array([a_q, b_q]), np.array([0]), np.array([s]))[0]
         return a_p + (b_p - a_p) * s, q
 
+    def _hand_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        path = self.hand_path
+        return path(t) if path is not None else self.hand
+
+    def _step(self, t: float) -> None:
+        """One control cycle of `dt` ending at time t (perf-counter seconds). Caller holds the lock."""
+        if self.mode == "teaching" and (hand := self._hand_at(t)) is not None:
+            # the person's grip: the arm follows the hand with ~30 ms lag
+            hp, hq = hand
+            a = self.dt / 0.03
+            self.vel = (hp - self.pos) * a / self.dt
+            self.pos = self.pos + (hp - self.pos) * a
+            self.quat = _toward(self.quat, hq, a)
+        elif self.mode == "impedance":
+            tp, tq = self._interp(t)
+            damping = 2.0 * math.sqrt(self.k * self.mass)
+            acc = (self.k * (tp - self.pos) - damping * self.vel) / self.mass
+            self.vel = self.vel + acc * self.dt
+            self.pos = self.pos + self.vel * self.dt
+            w = math.sqrt(self.k_rot / 0.05)  # rotational stiffness on ~0.05 kg m^2
+            a = min(1.0, w * self.dt)
+            self.quat = _toward(self.quat, tq, a)
+        else:
+            self.vel = np.zeros(3)
+        speed = float(np.linalg.norm(self.vel))
+        if speed > 1.7:
+            self.error = RobotError(
+                f"cartesian velocity reflex: {speed:.2f} m/s above 1.7 m/s; the arm stopped. Slow the trajectory down (--speed)."
+            )
+            self.mode = "idle"
+            self.vel = np.zeros(3)
+
     def _run(self) -> None:
         from ..loop import helper_priority
 
         helper_priority()  # it stands for the robot's own controller, another machine
-        next_t = time.perf_counter()
+        t_sim = time.perf_counter()  # the end of the last simulated cycle
         while not self._stop.is_set():
-            next_t += self.dt
+            # Simulated time follows the wall clock in whole cycles: when this thread was
+            # kept off the CPU (a busy machine, the interpreter lock), it catches up by
+            # integrating every missed cycle at its own time, so the motion stays the
+            # same function of time as on the robot, whose controller never stalls, and
+            # the poses read carry the time of the state they describe.
+            behind = int((time.perf_counter() - t_sim) / self.dt)
             with self._lock:
-                now = time.perf_counter()
-                if self.mode == "teaching" and self.hand is not None:
-                    # the person's grip: the arm follows the hand with ~30 ms lag
-                    hp, hq = self.hand
-                    a = self.dt / 0.03
-                    self.vel = (hp - self.pos) * a / self.dt
-                    self.pos = self.pos + (hp - self.pos) * a
-                    self.quat = slerp_at(
-                        np.array([self.quat, hq if np.dot(self.quat, hq) >= 0 else -hq]), np.array([0]), np.array([a])
-                    )[0]
-                else:
-                    tp, tq = self._interp(now) if self.mode == "impedance" else (self.pos, self.quat)
-                    if self.mode == "impedance":
-                        damping = 2.0 * math.sqrt(self.k * self.mass)
-                        acc = (self.k * (tp - self.pos) - damping * self.vel) / self.mass
-                        self.vel = self.vel + acc * self.dt
-                        self.pos = self.pos + self.vel * self.dt
-                        w = math.sqrt(self.k_rot / 0.05)  # rotational stiffness on ~0.05 kg m^2
-                        a = min(1.0, w * self.dt)
-                        self.quat = slerp_at(
-                            np.array([self.quat, tq if np.dot(self.quat, tq) >= 0 else -tq]), np.array([0]), np.array([a])
-                        )[0]
-                    else:
-                        self.vel = np.zeros(3)
-                speed = float(np.linalg.norm(self.vel))
-                if speed > 1.7:
-                    self.error = RobotError(
-                        f"cartesian velocity reflex: {speed:.2f} m/s above 1.7 m/s; the arm stopped. Slow the trajectory down (--speed)."
-                    )
-                    self.mode = "idle"
-                    self.vel = np.zeros(3)
-                self._hist.append(Pose(_now_us(), self.pos.copy(), self.quat.copy()))
+                for _ in range(min(max(behind, 1), self.max_catch_up)):
+                    t_sim += self.dt
+                    self._step(t_sim)
+                if behind > self.max_catch_up:  # a stall beyond reason: skip, do not race
+                    t_sim = time.perf_counter()
+                self._hist.append(Pose(t_sim * 1e6, self.pos.copy(), self.quat.copy()))
                 if len(self._hist) > 4:
                     del self._hist[:-4]
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                # behind: resynchronise, and still sleep a little, because at a real-time
-                # priority a thread that never sleeps keeps everything below it off its core
-                time.sleep(0.0002)
-                next_t = time.perf_counter()
+            delay = t_sim + self.dt - time.perf_counter()
+            # even when behind, sleep a little: at a real-time priority a thread that never
+            # sleeps keeps everything below it off its core
+            time.sleep(max(delay, 0.0002))

@@ -136,17 +136,21 @@ class DemoLog:
     error: BaseException | None = None
 
 
+def _sleep_until(t: float) -> None:
+    while (left := t - time.perf_counter()) > 0:
+        time.sleep(left)
+
+
 class VirtualDemonstrator:
     """Moves the arm by hand (the sim robot's `hand`) and presses the board's buttons
     through the emulator's control channel, following the task's [[sim.steps]]."""
 
-    def __init__(self, task: Task, scene: Scene, robot, press, release, rate_hz: float = 100.0) -> None:
+    def __init__(self, task: Task, scene: Scene, robot, press, release) -> None:
         self.task = task
         self.scene = scene
         self.robot = robot
         self.press = press
         self.release = release
-        self.dt = 1.0 / rate_hz
         self.log = DemoLog()
         self._thread: threading.Thread | None = None
 
@@ -164,17 +168,23 @@ class VirtualDemonstrator:
         self._thread.start()
         return self
 
-    def _move(self, p0: np.ndarray, p1: np.ndarray, speed: float) -> None:
+    def _move(self, p0: np.ndarray, p1: np.ndarray, speed: float) -> float:
+        """Move the hand from p0 to p1 on a minimum-jerk profile; returns the end time.
+
+        The hand is handed to the robot as a function of time, evaluated in its control
+        cycles: a person's hand keeps moving while this thread waits for the CPU, and
+        a catch-up burst of positions would be a jolt no person makes."""
         dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
-        n = max(1, int(dur / self.dt))
         t0 = time.perf_counter()
-        for k in range(1, n + 1):
-            s = k / n
+
+        def path(t: float) -> tuple[np.ndarray, np.ndarray]:
+            s = min(max((t - t0) / dur, 0.0), 1.0)
             s = 10 * s**3 - 15 * s**4 + 6 * s**5
-            self.robot.hand = (p0 + (p1 - p0) * s, DOWN)
-            delay = t0 + k * self.dt - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
+            return p0 + (p1 - p0) * s, DOWN
+
+        self.robot.hand_path = path
+        _sleep_until(t0 + dur)
+        return t0 + dur
 
     def _run(self) -> None:
         from ..loop import helper_priority
@@ -192,11 +202,12 @@ class VirtualDemonstrator:
                     if b not in held:
                         self.press(b)
                 held = list(st.buttons)
-                self._move(p, goal, st.speed)
+                t_end = self._move(p, goal, st.speed)
                 p = goal
                 if st.contact:
-                    time.sleep(0.05)  # the arm lags the hand by ~30 ms
-                    self.log.contacts.append((time.perf_counter_ns() / 1000.0, i, goal.copy()))
+                    # the arm lags the hand by ~30 ms: it is there 50 ms after the hand
+                    self.log.contacts.append(((t_end + 0.05) * 1e6, i, goal.copy()))
+                    _sleep_until(t_end + 0.05)
                 if st.hold_s:
                     time.sleep(st.hold_s)
                     for b in held:
