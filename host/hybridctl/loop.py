@@ -117,10 +117,12 @@ class RateLoop:
         would otherwise delay the loop's wake-up by up to 5 ms."""
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(min(old_switch, 0.0005))
-        # collect now, then keep what survives out of the collector's generations while
-        # the loop runs: a full collection over a large heap (after plotting, say) would
-        # otherwise pause a step for milliseconds at whatever moment it is triggered
-        gc.collect()
+        # keep every object that exists now out of the collector's generations while the
+        # loop runs: a full collection over a large heap (after plotting, say) would
+        # otherwise pause a step for milliseconds at whatever moment it is triggered.
+        # No gc.collect() first: it holds the interpreter lock for 40-180 ms here, which
+        # stalls every thread of the process (the board reader, the reference stream's
+        # pre-roll, the simulated arm) just as the loop starts; freezing is O(1)
         gc.freeze()
         self.realtime, saved = _enter_realtime()
         try:

@@ -200,3 +200,31 @@ def test_loop_real_time_priority_is_reported_and_optional(monkeypatch):
     import threading
 
     assert os.sched_getscheduler(threading.get_native_id()) == os.SCHED_OTHER
+
+
+def test_entering_a_loop_does_not_collect_the_heap():
+    """A full collection holds the interpreter lock for as long as the heap is large
+    (40-180 ms in the demo, after plotting): every thread of the process stalls, the
+    board reader and the reference pre-roll included, just as the loop starts. The loop
+    freezes the heap instead (O(1)); collections while it runs see only new objects."""
+    import gc
+
+    from hybridctl.loop import RateLoop
+
+    heap = [[i] for i in range(300_000)]
+    full: list[int] = []
+
+    def watch(phase, info):
+        if phase == "start" and info["generation"] == 2:
+            full.append(len(gc.get_objects(generation=2)))
+
+    gc.callbacks.append(watch)
+    try:
+        loop = RateLoop(200.0, "t")
+        for k in loop.run(steps=5):
+            if k == 0:
+                assert full == [], "the loop collected the whole heap as it started"
+                assert len(gc.get_objects(generation=2)) < 1000, "the heap is not frozen"
+    finally:
+        gc.callbacks.remove(watch)
+    del heap

@@ -186,16 +186,18 @@ class SimPanda(Robot):
             # integrating every missed cycle at its own time, so the motion stays the
             # same function of time as on the robot, whose controller never stalls, and
             # the poses read carry the time of the state they describe.
+            # The lock is taken per cycle, so that reading the pose or sending a target
+            # never waits for a whole catch-up.
             behind = int((time.perf_counter() - t_sim) / self.dt)
-            with self._lock:
-                for _ in range(min(max(behind, 1), self.max_catch_up)):
+            for _ in range(min(max(behind, 1), self.max_catch_up)):
+                with self._lock:
                     t_sim += self.dt
                     self._step(t_sim)
-                if behind > self.max_catch_up:  # a stall beyond reason: skip, do not race
-                    t_sim = time.perf_counter()
-                self._hist.append(Pose(t_sim * 1e6, self.pos.copy(), self.quat.copy()))
-                if len(self._hist) > 4:
-                    del self._hist[:-4]
+                    self._hist.append(Pose(t_sim * 1e6, self.pos.copy(), self.quat.copy()))
+                    if len(self._hist) > 4:
+                        del self._hist[:-4]
+            if behind > self.max_catch_up:  # a stall beyond reason: skip, do not race
+                t_sim = time.perf_counter()
             delay = t_sim + self.dt - time.perf_counter()
             # even when behind, sleep a little: at a real-time priority a thread that never
             # sleeps keeps everything below it off its core
