@@ -25,7 +25,8 @@ import numpy as np  # noqa: E402
 
 from hybridctl.perception.calibration import rotation_deg  # noqa: E402
 from hybridctl.perception.camera import SceneCamera, random_table_scene  # noqa: E402
-from hybridctl.perception.tags import TagDetector  # noqa: E402
+from hybridctl.perception.render import render  # noqa: E402
+from hybridctl.perception.tags import TagDetector, TagTracker  # noqa: E402
 
 SETTINGS = {
     "default": dict(quad_decimate=2.0, quad_sigma=0.0, min_margin=0.0),  # pupil-apriltags' own
@@ -95,7 +96,44 @@ def main() -> int:
             ts.append((time.perf_counter() - t) * 1e3)
         print("  %-8s %9.2f ms/frame, found %d/%d" % (name, statistics.median(ts), found, 2 * len(scenes)))
     print("  errors in mm and degrees; goal (5-frame average): <= 2 mm (5 cm), <= 4 mm (3 cm), <= 1.5 deg")
+    stream(args.scenes)
     return 0
+
+
+def stream(n_scenes: int, frames: int = 60) -> None:
+    """The camera stream of teach and run: a camera sliding at 0.15 m/s (3 mm per frame at
+    50 Hz) over three noisy tags, every frame detected in full (the baseline) and by the
+    tracker (crops around the last corners, a full frame every 15)."""
+    full_ms, track_ms, diff_mm, full_scans = [], [], [], 0
+    for s in range(min(n_scenes, 4)):
+        rng = np.random.default_rng(7000 + s)
+        spec = random_table_scene(rng, {1: 0.03, 2: 0.03, 3: 0.05}, distance_m=(0.4, 0.6), tilt_deg=15)
+        cam = SceneCamera(spec)
+        truth = cam.truth_cam_T_tag()
+        sizes = {t.tag_id: t.size_m for t in spec.tags}
+        det, tr = TagDetector(), TagTracker(TagDetector())
+        for k in range(frames):
+            tags = []
+            for i, T in truth.items():
+                T = T.copy()
+                T[0, 3] -= 0.003 * (k - frames / 2) / 4  # a slide through the centre
+                tags.append((i, sizes[i], T))
+            img = render(tags, cam.intr, blur_px=0.6, noise_std=2.0, rng=rng)
+            t = time.perf_counter()
+            want = {d.tag_id: d for d in det.detect(img, cam.intr, sizes)}
+            full_ms.append((time.perf_counter() - t) * 1e3)
+            t = time.perf_counter()
+            got = tr.detect(img, cam.intr, sizes)
+            track_ms.append((time.perf_counter() - t) * 1e3)
+            diff_mm += [float(np.linalg.norm(d.T[:3, 3] - want[d.tag_id].T[:3, 3])) * 1000 for d in got if d.tag_id in want]
+        full_scans += tr.full_frames
+    n = len(full_ms)
+    print(f"  stream: {n} frames of a sliding camera, 3 noisy tags (2 x 3 cm, 5 cm) at 0.4-0.6 m")
+    print(
+        "    every frame in full: mean %.2f ms/frame; tracker: mean %.2f ms/frame (%d full frames) (ratio %.1fx)"
+        % (statistics.mean(full_ms), statistics.mean(track_ms), full_scans, statistics.mean(full_ms) / statistics.mean(track_ms))
+    )
+    print("    tracker - full frame position: max %.3f mm over %d detections" % (max(diff_mm), len(diff_mm)))
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ import numpy as np
 from .board import BoardError, State
 from .link import LinkLost
 from .loop import LoopReport, RateLoop, helper_priority
-from .perception.tags import PerceptionError, keypoints_from_frames
+from .perception.tags import PerceptionError, TagTracker, keypoints_from_frames
 from .recording import Recorder
 from .rig import Rig
 from .robot.base import RobotError
@@ -106,6 +106,7 @@ class CameraStreamer:
         cam = self.rig.camera
         try:
             worker = self.rig.detection_worker()
+            tracker = TagTracker(self.rig.detector)  # used where there is no worker
             if worker is None:
                 _background_priority()  # detecting here: background work
             else:
@@ -125,7 +126,7 @@ class CameraStreamer:
                     kps = keypoints_from_frames(
                         [(img, t_us, pose)],
                         cam.intr,
-                        self.rig.detector,
+                        tracker,
                         None,
                         task.sizes,
                         None,
@@ -167,7 +168,7 @@ def teach(
     out: str,
     demonstrator: Any = None,
     max_s: float = 120.0,
-    camera_hz: float = 15.0,
+    camera_hz: float | None = None,
     status: Callable[[str], None] | None = None,
     stop: threading.Event | None = None,
 ) -> TeachResult:
@@ -192,7 +193,7 @@ def teach(
         board.set_mode("TEACH")
         robot.teaching(True)
         board.on_state.append(on_state)
-        cam = CameraStreamer(rig, rec, clock, camera_hz).start()
+        cam = CameraStreamer(rig, rec, clock, camera_hz or task.camera_hz).start()
         if demonstrator is not None:
             demonstrator.start()
         t_start = now_us()
@@ -337,7 +338,7 @@ def run(
         robot.start_impedance(task.stiffness_trans, task.stiffness_rot)
         board.on_state.append(on_state)
         if rec is not None:
-            cam = CameraStreamer(rig, rec, clock, 15.0).start()
+            cam = CameraStreamer(rig, rec, clock, task.camera_hz).start()
         board.drain_events()
         # the board's reference watchdog starts when it enters RUN, before its ACK is back
         # here: keep the first reference flowing until the loop takes over

@@ -9,7 +9,7 @@
     high = [0.8, 0.5, 0.6]
     table_z = 0.0                  # optional: the tags lie on this plane (checks the tag sizes)
     [robot]                        # stiffness, tool point, load
-    [execution]                    # speed factor, rate, the pose the camera looks from
+    [execution]                    # speed factor, rates (loop, camera stream), the pose the camera looks from
     [transport]                    # linear part, offset frame, keep_z
     [preflight]                    # uncertainty limits
     [sim]                          # the simulated rig: scene and the virtual demonstrator's steps
@@ -66,6 +66,7 @@ class Task:
     load_com_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.12]))
     speed: float = 1.0
     rate_hz: float = 50.0
+    camera_hz: float = 50.0  # the camera stream during teach and run (tag detections recorded)
     look_pos: np.ndarray = field(default_factory=lambda: np.array([0.45, 0.0, 0.55]))
     table_z: float | None = None  # the table's height in the base frame: tags lie on it (a size check)
     linear: str = "auto"
@@ -184,9 +185,10 @@ def load(path_or_name: str) -> Task:
     task.load_kg = _num(r, "load_kg", f"{path} [robot]", 0.87, 0.0, 3.0)
     task.load_com_m = _vec(r, "load_com_m", 3, f"{path} [robot]", [0, 0, 0.12])
     ex = d.get("execution", {})
-    _known(ex, {"speed", "rate_hz", "look_pos"}, f"{path} [execution]")
+    _known(ex, {"speed", "rate_hz", "camera_hz", "look_pos"}, f"{path} [execution]")
     task.speed = _num(ex, "speed", f"{path} [execution]", 1.0, 0.05, 3.0)
     task.rate_hz = _num(ex, "rate_hz", f"{path} [execution]", 50.0, 10.0, 200.0)
+    task.camera_hz = _num(ex, "camera_hz", f"{path} [execution]", 50.0, 1.0, 90.0)  # a D405 streams up to 90 fps
     task.look_pos = _vec(ex, "look_pos", 3, f"{path} [execution]", [0.45, 0.0, 0.55])
     t = d.get("transport", {})
     _known(t, {"linear", "offset_frame", "keep_z"}, f"{path} [transport]")

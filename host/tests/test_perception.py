@@ -346,3 +346,85 @@ def test_detectors_can_be_created_and_destroyed_without_heap_corruption():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env={**os.environ, "MALLOC_CHECK_": "3"}
     )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-500:]
+
+
+class _CountingDetector(TagDetector):
+    """A TagDetector that counts the pixels it was given."""
+
+    pixels = 0
+
+    def detect(self, gray, intr, sizes=None, default_size=None, t=0.0):
+        self.pixels += gray.size
+        return super().detect(gray, intr, sizes, default_size, t)
+
+
+def _moving_stream(n: int, step_m: float, hidden=()):
+    """Frames of a camera sliding over three tags; tag 3 is out of view in the frames `hidden`."""
+    rng = np.random.default_rng(77)
+    spec = random_table_scene(rng, {1: 0.03, 2: 0.03, 3: 0.05}, distance_m=(0.45, 0.5), tilt_deg=10)
+    cam = SceneCamera(spec)
+    truth = cam.truth_cam_T_tag()
+    sizes = {t.tag_id: t.size_m for t in spec.tags}
+    for k in range(n):
+        tags = []
+        for i, T in truth.items():
+            T = T.copy()
+            T[0, 3] -= k * step_m
+            if i == 3 and k in hidden:
+                T[0, 3] += 1.0  # far outside the image
+            tags.append((i, sizes[i], T))
+        yield render(tags, cam.intr, blur_px=0.6, noise_std=2.0, rng=rng), cam.intr, sizes
+
+
+def test_tracker_detects_in_crops_what_full_frames_find():
+    from hybridctl.perception.tags import TagTracker
+
+    full, inner = TagDetector(), _CountingDetector()
+    tr = TagTracker(inner, full_every=10)
+    frames = 0
+    for img, intr, sizes in _moving_stream(30, 0.003):  # 0.15 m/s at 50 Hz
+        want = {d.tag_id: d for d in full.detect(img, intr, sizes)}
+        got = {d.tag_id: d for d in tr.detect(img, intr, sizes)}
+        assert sorted(got) == sorted(want) == [1, 2, 3]
+        for i, d in got.items():
+            assert np.linalg.norm(d.T[:3, 3] - want[i].T[:3, 3]) < 5e-4  # the same pixels, within noise
+            assert np.abs(d.corners_px - want[i].corners_px).max() < 0.2
+        frames += 1
+    # three full frames (0, 10, 20) and crops in between
+    assert inner.pixels < 0.3 * frames * 640 * 480, inner.pixels / (frames * 640 * 480)
+
+
+def test_tracker_picks_up_a_tag_that_comes_into_view_or_comes_back():
+    from hybridctl.perception.tags import TagTracker
+
+    tr = TagTracker(TagDetector(), full_every=6, lost_every=2)
+    seen = []
+    # tag 3: out of view until frame 3 (never seen: found by the periodic full scan at 6);
+    # then gone in frames 9-10 (lost: looked for every other frame, found at 12 at the latest)
+    for img, intr, sizes in _moving_stream(18, 0.002, hidden=(0, 1, 2, 9, 10)):
+        seen.append(sorted(d.tag_id for d in tr.detect(img, intr, sizes)))
+    assert seen[0] == [1, 2]
+    have3 = [k for k, s in enumerate(seen) if 3 in s]
+    assert have3[0] == 6 and 9 not in have3 and 10 not in have3, seen
+    back = min(k for k in have3 if k > 10)
+    assert back <= 12 and all(3 in s for s in seen[back:]), seen
+    assert all(s[:2] == [1, 2] for s in seen), seen
+
+
+def test_one_detector_pass_gives_each_size_the_pose_a_pass_at_that_size_gives():
+    from hybridctl.perception.tags import PIXEL_CENTRE, make_detector
+
+    rng = np.random.default_rng(31)
+    spec = random_table_scene(rng, {1: 0.03, 2: 0.05, 3: 0.04})
+    cam = SceneCamera(spec)
+    img = cam.grab()[0]
+    sizes = {1: 0.03, 2: 0.05, 3: 0.04}
+    got = {d.tag_id: d for d in TagDetector().detect(img, cam.intr, sizes)}
+    assert sorted(got) == [1, 2, 3]
+    raw = make_detector(families="tag36h11", quad_decimate=1.0, quad_sigma=0.0, refine_edges=1)
+    fx, fy, cx, cy = cam.intr.params()
+    for i, size in sizes.items():
+        (d,) = [d for d in raw.detect(img, True, (fx, fy, cx + PIXEL_CENTRE, cy + PIXEL_CENTRE), size) if d.tag_id == i]
+        assert np.allclose(got[i].T[:3, :3], d.pose_R, atol=1e-6)
+        assert np.allclose(got[i].T[:3, 3], np.ravel(d.pose_t), atol=1e-7)  # 0.1 um
+        assert got[i].pose_err == pytest.approx(d.pose_err, rel=1e-3, abs=1e-12)

@@ -71,9 +71,10 @@ def _grey(img: np.ndarray) -> np.ndarray:
 
 
 class RealSenseCamera:
-    """Colour stream at 640x480, factory intrinsics, serial number; or a recording's playback."""
+    """Colour stream at 640x480 (60 fps, else 30), factory intrinsics, serial number; or a
+    recording's playback."""
 
-    def __init__(self, width: int = 640, height: int = 480, fps: int = 30, playback: str | None = None) -> None:
+    def __init__(self, width: int = 640, height: int = 480, fps: int = 60, playback: str | None = None) -> None:
         rs = _rs()
         self.rs = rs
         self.playback = playback
@@ -89,7 +90,16 @@ class RealSenseCamera:
                     "no RealSense camera is connected: check the USB 3 cable and `rs-enumerate-devices`, "
                     "or use --camera synthetic SCENE / --camera playback FILE"
                 )
-            cfg.enable_stream(rs.stream.color, width, height, rs.format.bgr8, fps)
+            # 60 fps feeds the 50 Hz stream of teach and run; where the camera or a USB 2
+            # link cannot, the 30 fps every D400 offers at 640x480
+            for rate in dict.fromkeys((fps, 30)):
+                cfg.enable_stream(rs.stream.color, width, height, rs.format.bgr8, rate)
+                if cfg.can_resolve(rs.pipeline_wrapper(self.pipeline)):
+                    break
+                cfg.disable_all_streams()
+            else:
+                raise PerceptionError(f"the camera offers no {width}x{height} colour stream at {fps} or 30 fps")
+            self.fps = rate
         try:
             profile = self.pipeline.start(cfg)
         except RuntimeError as e:

@@ -97,8 +97,7 @@ class TagDetector:
         if gray.dtype != np.uint8 or gray.ndim != 2:
             raise PerceptionError(f"the detector needs an 8-bit grey image, got {gray.dtype} with shape {gray.shape}")
         sizes = sizes or {}
-        groups = sorted({*sizes.values(), *([default_size] if default_size else [])})
-        if not groups:
+        if not sizes and not default_size:
             raise PerceptionError("no tag size: give the tags' sizes in the task config, or --tag-size METRES")
         out: dict[int, Detection] = {}
         # The AprilTag library puts pixel centres at (x + 0.5, y + 0.5) (its maintainers in
@@ -108,28 +107,129 @@ class TagDetector:
         # this, corners sit 0.5 px off and hand-eye rotations carry a 0.1 deg bias.
         fx, fy, cx, cy = intr.params()
         params = (fx, fy, cx + PIXEL_CENTRE, cy + PIXEL_CENTRE)
-        for size in groups:
-            with self._lock:
-                found = self.det.detect(gray, estimate_tag_pose=True, camera_params=params, tag_size=size)
-            for d in found:
-                want = sizes.get(d.tag_id, default_size)
-                if want != size or d.hamming > self.max_hamming or d.decision_margin < self.min_margin:
-                    continue
-                T = np.eye(4)
-                T[:3, :3] = d.pose_R
-                T[:3, 3] = np.asarray(d.pose_t).ravel()
-                out[d.tag_id] = Detection(
-                    d.tag_id,
-                    T,
-                    size,
-                    float(d.decision_margin),
-                    int(d.hamming),
-                    float(d.pose_err),
-                    (float(d.center[0]) - PIXEL_CENTRE, float(d.center[1]) - PIXEL_CENTRE),
-                    t,
-                    np.asarray(d.corners, dtype=float) - PIXEL_CENTRE,
-                )
+        # One pass for all sizes: the pose from a tag's corners is scale-equivariant (the
+        # same rotation; the translation in proportion to the size, the object-space error
+        # to its square), so a pose for a unit tag is scaled to each tag's own size. Running
+        # the detector once per size, as before, doubled the time of a task with two sizes.
+        with self._lock:
+            found = self.det.detect(gray, estimate_tag_pose=True, camera_params=params, tag_size=1.0)
+        for d in found:
+            size = sizes.get(d.tag_id, default_size)
+            if size is None or d.hamming > self.max_hamming or d.decision_margin < self.min_margin:
+                continue
+            T = np.eye(4)
+            T[:3, :3] = d.pose_R
+            T[:3, 3] = np.asarray(d.pose_t).ravel() * size
+            out[d.tag_id] = Detection(
+                d.tag_id,
+                T,
+                size,
+                float(d.decision_margin),
+                int(d.hamming),
+                float(d.pose_err) * size * size,
+                (float(d.center[0]) - PIXEL_CENTRE, float(d.center[1]) - PIXEL_CENTRE),
+                t,
+                np.asarray(d.corners, dtype=float) - PIXEL_CENTRE,
+            )
         return sorted(out.values(), key=lambda d: d.tag_id)
+
+
+class TagTracker:
+    """Detection in a stream of frames: the whole frame now and then, otherwise only crops
+    around where each tag was in the previous frame.
+
+    Full-resolution detection of a noisy 640x480 frame takes 40-50 ms (no decimation, see
+    TagDetector), too slow for a 50 Hz stream; two crops of 80-120 px take 2-4 ms. The
+    crops are the same pixels and the intrinsics are shifted with them, so poses and
+    corners are those of a full-frame detection. The whole frame is scanned every
+    `full_every` frames (a tag coming into view is found by then), and every `lost_every`
+    frames for `recent` frames after a tracked tag went missing (a tag lost to motion or
+    a hand in the way is likely back nearby; one that left the view, as the camera moves
+    along the task, should not cost a full scan every few frames). Same interface as
+    TagDetector; one stream per tracker."""
+
+    def __init__(
+        self, detector: TagDetector, full_every: int = 15, lost_every: int = 3, recent: int = 15, pad_px: float = 20.0
+    ) -> None:
+        self.det = detector
+        self.family = detector.family
+        self.full_every = full_every
+        self.lost_every = lost_every
+        self.recent = recent
+        self.pad_px = pad_px
+        self.tracks: dict[int, np.ndarray] = {}  # tag id -> its corners in the last frame
+        self.last_seen: dict[int, int] = {}  # tag id -> the frame it was last detected in
+        self.frames = 0
+        self.full_frames = 0
+        self._last_full = -(10**9)
+
+    def reset(self) -> None:
+        self.tracks = {}
+        self.last_seen = {}
+        self._last_full = -(10**9)
+
+    def _rois(self, width: int, height: int) -> list[tuple[int, int, int, int]]:
+        boxes = []
+        for c in self.tracks.values():
+            lo, hi = c.min(axis=0), c.max(axis=0)
+            # the tag, its quiet zone and the motion of a frame or two
+            pad = max(self.pad_px, 0.75 * float((hi - lo).max()))
+            boxes.append([lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad])
+        merged = True
+        while merged:  # overlapping crops become one, so that no tag is cut
+            merged = False
+            for i in range(len(boxes)):
+                for j in range(i + 1, len(boxes)):
+                    a, b = boxes[i], boxes[j]
+                    if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                        boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                        del boxes[j]
+                        merged = True
+                        break
+                if merged:
+                    break
+        out = []
+        for x0, y0, x1, y1 in boxes:
+            x0, y0 = max(0, int(np.floor(x0))), max(0, int(np.floor(y0)))
+            x1, y1 = min(width, int(np.ceil(x1)) + 1), min(height, int(np.ceil(y1)) + 1)
+            if x1 - x0 >= 16 and y1 - y0 >= 16:
+                out.append((x0, y0, x1, y1))
+        return out
+
+    def detect(
+        self,
+        gray: np.ndarray,
+        intr: Intrinsics,
+        sizes: dict[int, float] | None = None,
+        default_size: float | None = None,
+        t: float = 0.0,
+    ) -> list[Detection]:
+        import dataclasses
+
+        since = self.frames - self._last_full
+        lost = any(i not in self.tracks and self.frames - f <= self.recent for i, f in self.last_seen.items())
+        self.frames += 1
+        if not self.tracks or since >= self.full_every or (lost and since >= self.lost_every):
+            self._last_full = self.frames - 1
+            self.full_frames += 1
+            found = self.det.detect(gray, intr, sizes, default_size, t)
+        else:
+            best: dict[int, Detection] = {}
+            h, w = gray.shape[:2]
+            for x0, y0, x1, y1 in self._rois(w, h):
+                sub = np.ascontiguousarray(gray[y0:y1, x0:x1])
+                shifted = dataclasses.replace(intr, width=x1 - x0, height=y1 - y0, cx=intr.cx - x0, cy=intr.cy - y0)
+                for d in self.det.detect(sub, shifted, sizes, default_size, t):
+                    d.center_px = (d.center_px[0] + x0, d.center_px[1] + y0)
+                    if d.corners_px is not None:
+                        d.corners_px = d.corners_px + np.array([x0, y0], dtype=float)
+                    if d.tag_id not in best or d.decision_margin > best[d.tag_id].decision_margin:
+                        best[d.tag_id] = d
+            found = sorted(best.values(), key=lambda d: d.tag_id)
+        self.tracks = {d.tag_id: d.corners_px for d in found if d.corners_px is not None}
+        for d in found:
+            self.last_seen[d.tag_id] = self.frames - 1
+        return found
 
 
 def average(dets: list[Detection], frames: int, gate_mm: float = 5.0, gate_deg: float = 5.0) -> Averaged:
@@ -229,7 +329,7 @@ def probe_families(gray: np.ndarray, family: str = "tag36h11") -> dict[str, list
 def keypoints_from_frames(
     frames: list[tuple[np.ndarray, float, np.ndarray | None]],
     intr: Intrinsics,
-    detector: TagDetector,
+    detector: TagDetector | TagTracker,
     expected: list[int] | None,
     sizes: dict[int, float] | None = None,
     default_size: float | None = None,

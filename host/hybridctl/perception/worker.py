@@ -5,6 +5,8 @@ process, its CPU work (AprilTag detection, and on the simulated rig the renderin
 frame) delayed the loop's wake-ups: tools/bench_rig.py measured a teach-loop jitter p99 of
 2.8 ms with the camera at 15 Hz against 0.04 ms without it, about half from each. In a
 child process at a lower priority it takes neither the GIL nor precedence over the loop.
+The child detects with a TagTracker (crops around the tags' last corners): its jobs are
+the frames of one stream.
 
 A job is either an image (a real camera's frame, grabbed in the parent) or a render
 request (the synthetic camera: the arm pose and the scene; the child renders). Each job
@@ -64,10 +66,10 @@ def _low_priority() -> None:
 
 def _serve(inp, out) -> None:
     from .render import render
-    from .tags import TagDetector, keypoints_from_frames
+    from .tags import TagDetector, TagTracker, keypoints_from_frames
 
     cfg: DetectConfig = _recv(inp)
-    det = TagDetector(**cfg.detector)
+    det = TagTracker(TagDetector(**cfg.detector))  # the jobs are the frames of one stream
     rng = np.random.default_rng(cfg.seed)
     _send(out, ("ready", None))
     while True:
