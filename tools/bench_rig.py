@@ -10,6 +10,7 @@ runs it from the look pose. Prints:
     board time mapped to the host clock by the clock model, against the truth (the
     MicroPython unix port's ticks_us is CLOCK_MONOTONIC, the host's perf_counter clock,
     so the board's 32-bit time is host time mod 2**32);
+  * the camera stream's rate during teach (rendering and tag detection in a child process);
   * the time from `run` start (arm at its look pose) to the first motion command,
     which includes target detection (5 frames), transport and preflight.
 The baseline for the skew is the naive alternative, stamping each STATE when it is
@@ -62,6 +63,10 @@ def main():
     print(
         "  run loop   50 Hz: period jitter %s ms, %d overruns in %d steps"
         % (pct_d(r.loop.jitter_ms), r.loop.overruns, r.loop.steps)
+    )
+    print(
+        "  camera stream during teach: %d frames in %.1f s = %.1f Hz (asked %g Hz)"
+        % (tr.camera_frames, tr.duration_s, tr.camera_frames / tr.duration_s, task.camera_hz)
     )
     print("  pose-to-tendon skew after clock alignment (%d STATEs): %s ms" % (len(skew), pct(skew)))
     print(
