@@ -161,7 +161,7 @@ class DetectionProcess:
         except (OSError, ValueError):
             pass
         try:
-            self.proc.wait(timeout=2)
+            self.proc.wait(timeout=5)  # at nice 10 on a busy machine its exit can take seconds
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
