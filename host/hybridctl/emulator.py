@@ -151,6 +151,10 @@ class Emulator:
         from firmware.board import Board
         from firmware.hal import sim
 
+        from .loop import helper_priority
+
+        helper_priority()  # the board is a machine of its own; it shares the interpreter lock here
+
         cause = 1
         while not self._stop.is_set():
             hal = sim.SimHAL(self.clock, self.servos, self._storage(), reset_cause=cause, board_id="emu-cpython")
@@ -197,7 +201,16 @@ class Emulator:
         if self.storage_dir:
             os.makedirs(self.storage_dir, exist_ok=True)
             args.append("storage=" + self.storage_dir)
-        self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0)
+        from .loop import child_helper_priority
+
+        self._proc = subprocess.Popen(
+            args,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            bufsize=0,
+            preexec_fn=child_helper_priority,  # the board is a machine of its own
+        )
         for target in (self._relay_in, self._relay_out, self._relay_err):
             t = threading.Thread(target=target, daemon=True)
             self._threads.append(t)

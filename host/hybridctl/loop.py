@@ -76,6 +76,23 @@ def helper_priority() -> str:
     return _enter_realtime(offset=-1)[0]
 
 
+def child_helper_priority() -> None:
+    """A subprocess `preexec_fn`: the child (the emulated board's MicroPython interpreter,
+    which stands for a microcontroller of its own) runs at the helpers' real-time priority
+    where permitted, so that a busy machine does not make the board's 500 Hz loop overrun.
+    It sleeps between its steps; elsewhere this does nothing."""
+    try:
+        prio = int(os.environ.get("HYBRIDCTL_RT_PRIORITY", "10")) - 1
+    except ValueError:
+        prio = 9
+    if prio <= 0 or not hasattr(os, "sched_setscheduler"):
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except OSError:
+        pass
+
+
 def _leave_realtime(saved: tuple[int, int, os.sched_param] | None) -> None:
     if saved is None:
         return
