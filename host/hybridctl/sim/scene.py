@@ -142,7 +142,7 @@ def _sleep_until(t: float) -> None:
 
 
 class VirtualDemonstrator:
-    """Moves the arm by hand (the sim robot's `hand`) and presses the board's buttons
+    """Moves the arm by hand (the sim robot's `hand_path`) and presses the board's buttons
     through the emulator's control channel, following the task's [[sim.steps]]."""
 
     def __init__(self, task: Task, scene: Scene, robot, press, release) -> None:
