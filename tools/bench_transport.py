@@ -101,7 +101,7 @@ def main() -> int:
             for trial in trials:
                 tg = load_keypoints(kp, trial=trial)
                 ours.append(statistics.median(transport(demo, tg).timing_ms["total_ms"] for _ in range(args.reps)))
-                base.append(median_ms(lambda demo=demo, tg=tg: baseline(demo, tg), max(2, args.reps // 5)))
+                base.append(median_ms(lambda demo=demo, tg=tg: baseline(demo, tg), max(5, args.reps // 3)))
             o, b = statistics.median(ours), statistics.median(base)
             print("  %-14s %7d %6d %10.2f %12.1f %6.0fx" % (task, len(demo.t), len(trials), o, b, b / o))
             if task == "walls_red":
