@@ -10,6 +10,7 @@ runs it from the look pose. Prints:
     board time mapped to the host clock by the clock model, against the truth (the
     MicroPython unix port's ticks_us is CLOCK_MONOTONIC, the host's perf_counter clock,
     so the board's 32-bit time is host time mod 2**32);
+  * the taught path's peak acceleration at 50 Hz (a scheduling stall shows as a jolt);
   * the camera stream's rate during teach (rendering and tag detection in a child process);
   * the time from `run` start (arm at its look pose) to the first motion command,
     which includes target detection (5 frames), transport and preflight.
@@ -64,6 +65,10 @@ def main():
         "  run loop   50 Hz: period jitter %s ms, %d overruns in %d steps"
         % (pct_d(r.loop.jitter_ms), r.loop.overruns, r.loop.steps)
     )
+    tt = np.arange(demo.t[0], demo.t[-1], 0.02)
+    x = np.column_stack([np.interp(tt, demo.t, demo.pos[:, k]) for k in range(3)])
+    acc = float(np.linalg.norm(np.diff(x, 2, axis=0), axis=1).max() / 0.02**2)
+    print("  taught path: peak acceleration %.2f m/s^2 (the demonstrator's minimum-jerk moves peak at 0.41)" % acc)
     print(
         "  camera stream during teach: %d frames in %.1f s = %.1f Hz (asked %g Hz)"
         % (tr.camera_frames, tr.duration_s, tr.camera_frames / tr.duration_s, task.camera_hz)
