@@ -18,9 +18,9 @@ import json
 import os
 import sys
 import time
+import tomllib
 
 import pytest
-import tomllib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)

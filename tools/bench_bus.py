@@ -23,10 +23,10 @@ sys.path.insert(0, os.path.join(ROOT, "host"))
 import serial  # noqa: E402
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler  # noqa: E402
 
+from boardsim.servos import SimBus, SimServo  # noqa: E402
 from firmware.dxl import bus as B  # noqa: E402
 from firmware.dxl import protocol2 as p2  # noqa: E402
-from firmware.hal.servosim import SimBus, SimServo  # noqa: E402
-from hybridctl.sim.pty_server import servo_server  # noqa: E402
+from hybridctl.emulator import servo_server  # noqa: E402
 
 
 class SerialUart:

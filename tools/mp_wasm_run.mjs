@@ -1,5 +1,6 @@
 // Run a MicroPython script in the WebAssembly port (32-bit small ints, like the RP2040), with
-// the repository's firmware/ and protocol/ copied into its in-memory filesystem.
+// the repository's firmware/, protocol/ and the board fakes (host/boardsim/) copied into its
+// in-memory filesystem.
 // node tools/mp_wasm_run.mjs ROOT SCRIPT [ARGS...]   (make test installs the runtime with npm)
 import { loadMicroPython } from "@micropython/micropython-webassembly-pyscript";
 import fs from "node:fs";
@@ -15,7 +16,8 @@ function copy(dir) {
   }
 }
 mp.FS.mkdir("/repo");
-for (const d of ["protocol", "firmware"]) { mp.FS.mkdir("/repo/" + d); copy(d); }
+mp.FS.mkdir("/repo/host");
+for (const d of ["protocol", "firmware", "host/boardsim"]) { mp.FS.mkdir("/repo/" + d); copy(d); }
 const src = fs.readFileSync(script, "utf8");
 try {
   mp.FS.writeFile("/repo/_argv.py", "ARGV = " + JSON.stringify([path.basename(script), "/repo", ...args]) + "\n");

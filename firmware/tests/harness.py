@@ -1,7 +1,7 @@
 # A host stand-in for firmware tests: a Board on the simulated HAL with a stepped clock,
 # driven through the protocol. Python subset: runs under CPython and MicroPython.
+from boardsim import hal as sim
 from firmware.board import Board
-from firmware.hal import sim
 from protocol import codec as C
 
 

@@ -12,8 +12,9 @@ if len(argv) < 2:  # the WebAssembly port has no arguments: its runner writes _a
 import time
 
 sys.path.insert(0, argv[1] if len(argv) > 1 else ".")
+sys.path.insert(0, (argv[1] if len(argv) > 1 else ".") + "/host")  # the board fakes (boardsim)
 N = int(argv[2]) if len(argv) > 2 else 2000
-from firmware.hal import sim  # noqa: E402
+from boardsim import hal as sim  # noqa: E402
 from firmware.tests.harness import Harness  # noqa: E402
 from protocol import codec as C  # noqa: E402
 

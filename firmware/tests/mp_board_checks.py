@@ -10,7 +10,8 @@ if len(argv) < 2:  # the WebAssembly port has no arguments: its runner writes _a
         pass
 
 sys.path.insert(0, argv[1] if len(argv) > 1 else ".")
-from firmware.hal import sim  # noqa: E402
+sys.path.insert(0, (argv[1] if len(argv) > 1 else ".") + "/host")  # the board fakes (boardsim)
+from boardsim import hal as sim  # noqa: E402
 from firmware.tests.harness import Harness  # noqa: E402
 from protocol import codec as C  # noqa: E402
 
@@ -93,6 +94,7 @@ b.last_state_us = b.clock.ticks_add(b.clock.ticks_us(), -b.state_period_us)  # a
 for f in frames:
     h.hal.link.host_send(f)
 b.last_state_us = b.clock.ticks_add(b.clock.ticks_us(), -b.state_period_us)
+_ = 0  # every global the locked loop assigns exists before: a new one may grow the dict
 sim.heap_lock()
 try:
     for _ in range(10):

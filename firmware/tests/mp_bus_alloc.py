@@ -11,10 +11,11 @@ if len(argv) < 2:  # the WebAssembly port has no arguments: its runner writes _a
         pass
 
 sys.path.insert(0, argv[1] if len(argv) > 1 else ".")
+sys.path.insert(0, (argv[1] if len(argv) > 1 else ".") + "/host")  # the board fakes (boardsim)
 from array import array  # noqa: E402
 
+from boardsim import hal as sim  # noqa: E402
 from firmware.dxl import bus as B  # noqa: E402
-from firmware.hal import sim  # noqa: E402
 
 clock = sim.SimClock()
 servos = sim.make_servos((1, 2), 30)
@@ -36,6 +37,7 @@ def cycle():
 
 cycle()
 n = 0
+_ = 0  # every global the locked loop assigns exists before: a new one may grow the dict
 sim.heap_lock()
 try:
     for _ in range(50):

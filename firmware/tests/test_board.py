@@ -1,7 +1,7 @@
 """The firmware on the simulated board (CPython): loop, modes, buttons, watchdogs, faults, params."""
 
+from boardsim import hal as sim
 from firmware.board import Board
-from firmware.hal import sim
 from firmware.params import index
 from firmware.tests.harness import Harness
 from protocol import codec as C

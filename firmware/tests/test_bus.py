@@ -1,8 +1,8 @@
 """The firmware's Dynamixel driver against the servo simulator (CPython)."""
 
+from boardsim import hal as sim
 from firmware.dxl import bus as B
 from firmware.dxl import protocol2 as p2
-from firmware.hal import sim
 
 
 def make(ids=(1, 2), model=30, baud=1000000, start_us=0):

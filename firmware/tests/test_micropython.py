@@ -8,6 +8,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 HERE = os.path.dirname(os.path.abspath(__file__))
+BOARD_CHECKS = 18  # the checks mp_board_checks.py makes; every runtime must make them all
 
 
 def micropython():
@@ -28,16 +29,16 @@ def run_mp(script, timeout=120):
 
 
 def test_bus_cycle_allocates_nothing():
-    assert run_mp("mp_bus_alloc.py").startswith("OK 50")
+    assert run_mp("mp_bus_alloc.py").strip() == "OK 50"
 
 
 def test_board_behaviour_and_allocation_free_step():
     out = run_mp("mp_board_checks.py", timeout=300)
-    assert out.startswith("OK "), out
+    assert out.strip() == f"OK {BOARD_CHECKS}", out
 
 
 def test_board_checks_also_pass_on_cpython():
     r = subprocess.run(
         [sys.executable, os.path.join(HERE, "mp_board_checks.py"), ROOT], capture_output=True, text=True, timeout=300
     )
-    assert r.returncode == 0 and r.stdout.startswith("OK "), r.stdout + r.stderr
+    assert r.returncode == 0 and r.stdout.strip() == f"OK {BOARD_CHECKS}", r.stdout + r.stderr

@@ -7,6 +7,9 @@ import subprocess
 
 import pytest
 
+from firmware.tests.test_micropython import BOARD_CHECKS
+from protocol.tests.test_vectors import vector_count
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 RUNNER = os.path.join(ROOT, "tools", "mp_wasm_run.mjs")
 PKG = os.path.join(ROOT, "node_modules", "@micropython", "micropython-webassembly-pyscript")
@@ -24,12 +27,12 @@ def run_wasm(script, timeout=300):
 @pytest.mark.parametrize(
     "script,expect",
     [
-        ("protocol/tests/mp_check_vectors.py", "OK 38"),
+        ("protocol/tests/mp_check_vectors.py", f"OK {vector_count()}"),
         ("protocol/tests/mp_check_alloc.py", "OK"),
         ("firmware/tests/mp_bus_alloc.py", "OK 50"),
-        ("firmware/tests/mp_board_checks.py", "OK 18"),
+        ("firmware/tests/mp_board_checks.py", f"OK {BOARD_CHECKS}"),
     ],
 )
 def test_on_32_bit_micropython(script, expect):
     out = run_wasm(script)
-    assert out.strip().splitlines()[-1].startswith(expect), out
+    assert out.strip().splitlines()[-1] == expect, out

@@ -99,10 +99,10 @@ def sim_servos(ids: str, model_name: str, link: str) -> None:
     firmware's driver) opens LINK like a U2D2 port."""
     import time
 
+    from boardsim.servos import SimBus, SimServo
     from firmware.dxl import models
-    from firmware.hal.servosim import SimBus, SimServo
 
-    from .sim.pty_server import servo_server
+    from .emulator import servo_server
 
     try:
         id_list = [int(i) for i in ids.split(",") if i.strip()]

@@ -10,23 +10,10 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-# what the board runs; the simulation, tests and the emulator's entry point stay behind
-BOARD_FILES = [
-    "protocol/__init__.py",
-    "protocol/codec.py",
-    "firmware/__init__.py",
-    "firmware/board.py",
-    "firmware/buttons.py",
-    "firmware/control.py",
-    "firmware/params.py",
-    "firmware/storage.py",
-    "firmware/dxl/__init__.py",
-    "firmware/dxl/bus.py",
-    "firmware/dxl/models.py",
-    "firmware/dxl/protocol2.py",
-    "firmware/hal/__init__.py",
-    "firmware/hal/rp2040.py",
-]
+# What the board runs is firmware/ whole and the protocol codec. Left behind: tests, docs,
+# and the protocol's spec and vectors. (The board's fakes live in host/boardsim/.)
+_LEFT_BEHIND = shutil.ignore_patterns("tests", "__pycache__", "*.pyc", "*.md", "*.json")
+FLASHED_FOLDERS = ("firmware", "protocol")
 
 
 class FlashError(RuntimeError):
@@ -34,15 +21,20 @@ class FlashError(RuntimeError):
 
 
 def stage() -> str:
+    """A folder laid out as the board's filesystem: /main.py, /firmware/, /protocol/."""
     d = tempfile.mkdtemp(prefix="hybridctl-flash-")
-    for rel in BOARD_FILES + ["firmware/main.py"]:
-        src = os.path.join(ROOT, rel)
-        if not os.path.exists(src):
-            raise FlashError(f"{rel} is missing from this checkout")
-        dst = os.path.join(d, "main.py" if rel == "firmware/main.py" else rel)
-        os.makedirs(os.path.dirname(dst), exist_ok=True)
-        shutil.copy(src, dst)
+    for folder in FLASHED_FOLDERS:
+        src = os.path.join(ROOT, folder)
+        if not os.path.isdir(src):
+            raise FlashError(f"{folder}/ is missing from this checkout")
+        shutil.copytree(src, os.path.join(d, folder), ignore=_LEFT_BEHIND)
+    os.replace(os.path.join(d, "firmware", "main.py"), os.path.join(d, "main.py"))
     return d
+
+
+def staged_files(staged: str) -> list[str]:
+    """The files of a staged folder, relative to it, sorted."""
+    return sorted(os.path.relpath(os.path.join(r, f), staged) for r, _, fs in os.walk(staged) for f in fs)
 
 
 def mpremote() -> list[str]:

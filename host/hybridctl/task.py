@@ -20,11 +20,11 @@ See host/hybridctl/tasks/*.toml for the paper's four skills.
 from __future__ import annotations
 
 import os
+import tomllib
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import tomllib
 
 TASKS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "tasks")
 

@@ -5,8 +5,8 @@ import time
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
-from firmware.hal.servosim import SimBus, SimServo
-from hybridctl.sim.pty_server import servo_server
+from boardsim.servos import SimBus, SimServo
+from hybridctl.emulator import servo_server
 
 
 @pytest.fixture

@@ -1,32 +1,46 @@
 """`hybridctl flash`: the plan (dry run) and the HELLO verification against the emulator."""
 
+import ast
+import os
+import shutil
 import subprocess
 import sys
 
+import pytest
 from click.testing import CliRunner
 
 from hybridctl.cli import cli
 from hybridctl.emulator import Emulator
-from hybridctl.flash import BOARD_FILES
+from hybridctl.flash import stage, staged_files
 
 
-def test_dry_run_lists_the_steps_and_no_simulation_files():
+@pytest.fixture
+def staged():
+    d = stage()
+    yield d
+    shutil.rmtree(d)
+
+
+def test_dry_run_lists_the_steps():
     r = CliRunner().invoke(cli, ["flash", "--port", "/dev/ttyACM0", "--dry-run"])
     assert r.exit_code == 0, r.output
     assert "mpremote connect /dev/ttyACM0 cp -r" in r.output and ":main.py + reset" in r.output and "HELLO" in r.output
-    assert not [f for f in BOARD_FILES if "sim" in f or "tests" in f]
 
 
-def test_board_files_import_nothing_left_behind():
-    # every firmware module the board imports is among the files copied
-    import ast
-    import os
+def test_the_board_gets_firmware_and_codec_and_nothing_else(staged):
+    files = staged_files(staged)
+    assert "main.py" in files and "firmware/board.py" in files and "firmware/hal/rp2040.py" in files
+    assert "protocol/codec.py" in files and "firmware/main.py" not in files
+    # no test, simulation, document or vector file reaches the board
+    assert not [f for f in files if "test" in f or "sim" in f or not f.endswith(".py")], files
 
-    from hybridctl.flash import ROOT
 
-    mods = {f[:-3].replace("/", ".").removesuffix(".__init__") for f in BOARD_FILES}
-    for f in BOARD_FILES + ["firmware/main.py"]:
-        tree = ast.parse(open(os.path.join(ROOT, f)).read())
+def test_board_files_import_nothing_left_behind(staged):
+    # every firmware or protocol module that a flashed file imports is itself flashed
+    files = staged_files(staged)
+    mods = {f[:-3].replace("/", ".").removesuffix(".__init__") for f in files}
+    for f in files:
+        tree = ast.parse(open(os.path.join(staged, f)).read())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("firmware", "protocol"):
                 for a in node.names:

@@ -8,10 +8,10 @@ import time
 import pytest
 from click.testing import CliRunner
 
-from firmware.hal.servosim import SimBus, SimServo
+from boardsim.servos import SimBus, SimServo
 from hybridctl.cli import cli
+from hybridctl.emulator import servo_server
 from hybridctl.servo_tools import ServoToolError, info, scan, setup
-from hybridctl.sim.pty_server import servo_server
 
 
 @pytest.fixture

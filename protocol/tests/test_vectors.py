@@ -23,6 +23,13 @@ def micropython():
         pytest.fail(f"{e}; `make test` installs it")
 
 
+def vector_count() -> int:
+    """What mp_check_vectors.py must report: every valid and every invalid vector checked."""
+    with open(os.path.join(ROOT, "protocol", "vectors.json")) as f:
+        v = json.load(f)
+    return len(v["vectors"]) + len(v["invalid"])
+
+
 def test_vectors_cpython(capsys):
     sys_argv = sys.argv
     sys.argv = ["mp_check_vectors.py", ROOT]
@@ -30,17 +37,14 @@ def test_vectors_cpython(capsys):
         runpy.run_path(os.path.join(HERE, "mp_check_vectors.py"), run_name="__main__")
     finally:
         sys.argv = sys_argv
-    assert capsys.readouterr().out.startswith("OK ")
+    assert capsys.readouterr().out.strip() == f"OK {vector_count()}"
 
 
 def test_vectors_micropython():
     r = subprocess.run(
         [micropython(), os.path.join(HERE, "mp_check_vectors.py"), ROOT], capture_output=True, text=True, timeout=120
     )
-    assert r.returncode == 0 and r.stdout.startswith("OK "), r.stdout + r.stderr
-    with open(os.path.join(ROOT, "protocol", "vectors.json")) as f:
-        n = len(json.load(f)["vectors"]) + len(json.load(open(os.path.join(ROOT, "protocol", "vectors.json")))["invalid"])
-    assert r.stdout.split()[1] == str(n)
+    assert r.returncode == 0 and r.stdout.strip() == f"OK {vector_count()}", r.stdout + r.stderr
 
 
 def test_board_paths_allocate_nothing_micropython():

@@ -20,6 +20,9 @@ import math
 from firmware.dxl import models
 from firmware.dxl import protocol2 as p2
 
+FAULTS = ("overload", "overheat", "silent", "corrupt", "late", "clear")
+AMBIENT_C = 30.0
+
 ERR_RESULT = 1
 ERR_INSTRUCTION = 2
 ERR_CRC = 3
@@ -64,7 +67,7 @@ class SimServo:
         # physics, at the output shaft
         self.theta = 0.0
         self.omega = 0.0
-        self.temp = 30.0
+        self.temp = AMBIENT_C
         self.tau_m = 0.0
         self.current_a = 0.0
         self.integ = 0.0
@@ -480,7 +483,9 @@ class SimBus:
         return out
 
     def inject(self, fault, dxl_id, value=1):
-        """Faults for tests: overload, overheat, silent, corrupt (next N replies), late (s), clear."""
+        """Faults for tests: overload, overheat, silent, corrupt (next N replies), late (s),
+        and clear, which ends them all: the servo cools down and answers normally again. A
+        hardware error it latched stays until a REBOOT, as on the servo."""
         s = self.servos[dxl_id]
         if fault == "overload":
             s.set_hw_error(s.mem[70] | (1 << 5))
@@ -497,5 +502,6 @@ class SimBus:
             s.silent = False
             s.corrupt = 0
             s.late_s = 0.0
+            s.temp = AMBIENT_C
         else:
-            raise ValueError("unknown fault %r: overload, overheat, silent, corrupt, late, clear" % fault)
+            raise ValueError("unknown fault %r: %s" % (fault, ", ".join(FAULTS)))

@@ -1,8 +1,8 @@
-"""Serve a simulated device on a pseudo-terminal, so any serial client can open it.
+"""Pseudo-terminals that simulated devices sit behind, so any serial client can open them.
 
-The pty's slave side is what clients open; PATH (a symlink to it) gives it a stable
-name. The master side is read here in a thread: bytes go to the device model, its
-replies are written back after the delay the model asks for.
+The pty's slave side is what clients open; a link path (a symlink to it) gives it a
+stable name. `PtyServer` reads the master side in a thread: bytes go to a device model,
+its replies are written back after the delay the model asks for.
 """
 
 from __future__ import annotations
@@ -16,6 +16,31 @@ import tty
 from collections.abc import Callable
 
 
+def open_pty(link: str | None = None) -> tuple[int, int, str]:
+    """A raw pty pair (master fd, slave fd, slave path); `link`, if given, becomes a
+    symlink to the slave. A link path that is something other than a symlink is refused."""
+    if link and os.path.lexists(link) and not os.path.islink(link):
+        raise FileExistsError(f"{link} exists and is not a symlink; choose another --link path")
+    master, slave = os.openpty()
+    tty.setraw(slave, termios.TCSANOW)
+    path = os.ttyname(slave)
+    if link:
+        if os.path.islink(link):
+            os.unlink(link)
+        os.symlink(path, link)
+    return master, slave, path
+
+
+def close_pty(master: int, slave: int, link: str | None = None) -> None:
+    for fd in (master, slave):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    if link and os.path.islink(link):
+        os.unlink(link)
+
+
 class PtyServer:
     """Owns a pty pair; `handle(data, now) -> [(delay_s, reply_bytes)]`, `tick(now)` every ~1 ms."""
 
@@ -24,16 +49,8 @@ class PtyServer:
     ) -> None:
         self.handle = handle
         self.tick = tick
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave, termios.TCSANOW)
-        self.path = os.ttyname(self.slave)
+        self.master, self.slave, self.path = open_pty(link)
         self.link = link
-        if link:
-            if os.path.islink(link) or os.path.exists(link):
-                if not os.path.islink(link):
-                    raise FileExistsError(f"{link} exists and is not a symlink; choose another --link path")
-                os.unlink(link)
-            os.symlink(self.path, link)
         self._stop = threading.Event()
         self._pending: list[tuple[float, bytes]] = []
         self._thread = threading.Thread(target=self._run, name="pty-server", daemon=True)
@@ -85,35 +102,10 @@ class PtyServer:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2)
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-        if self.link and os.path.islink(self.link):
-            os.unlink(self.link)
+        close_pty(self.master, self.slave, self.link)
 
     def __enter__(self) -> PtyServer:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-
-def servo_server(bus, link: str | None = None) -> PtyServer:
-    """A SimBus behind a pty, its physics stepped in real time (substeps of at most 1 ms)."""
-    last = [time.monotonic()]
-
-    def tick(now: float) -> None:
-        dt = now - last[0]
-        while dt > 1e-4:
-            step = min(dt, 0.001)
-            bus.step(step)
-            dt -= step
-        last[0] = now - dt
-
-    def handle(data: bytes, now: float) -> list:
-        tick(now)
-        return bus.feed(data)
-
-    return PtyServer(handle, tick, link)

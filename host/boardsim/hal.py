@@ -1,5 +1,5 @@
 # The simulated board: clock, servo UART, buttons, link, storage and watchdog, with the
-# same interfaces as hal/rp2040.py, so the firmware runs unchanged on CPython (emulator,
+# same interfaces as firmware/hal/rp2040.py, so the firmware runs unchanged on CPython (emulator,
 # tests) and on MicroPython's unix/wasm ports.
 #
 # Heap: the simulation allocates (floats, bytes) but is hardware, not firmware. Tests
@@ -7,14 +7,16 @@
 # simulated device opens the lock around its own work and closes it again.
 import time
 
-from firmware.hal import servosim
+from boardsim import servos as servosim
 
 try:
     import micropython
 
     _mp_lock = micropython.heap_lock
     _mp_unlock = micropython.heap_unlock
+    _HAVE_LOCK = True
 except (ImportError, AttributeError):
+    _HAVE_LOCK = False
 
     def _mp_lock():
         return None
@@ -44,6 +46,11 @@ def accounting(on):
 
 def sim_time_us():
     return _acct[3]
+
+
+def can_lock_heap():
+    # MicroPython has a heap lock; CPython, where the emulator also runs, has none
+    return _HAVE_LOCK
 
 
 def heap_lock():
@@ -133,9 +140,6 @@ class SimClock:
         finally:
             _leave()
 
-    def ticks_ms(self):
-        return (self.now_us() // 1000) % TICKS_PERIOD
-
     # On a 32-bit port (the RP2040, the WebAssembly runtime) small ints stop below 2**30:
     # these keep every intermediate below that, so they allocate nothing there either.
     @staticmethod
@@ -195,7 +199,7 @@ class SimUart:
         clock.listeners.append(self._tick)
 
     def _tick(self, us):
-        # physics in steps of at most 1 ms of simulated time
+        # physics in steps of 0.5 ms of simulated time
         self._phys_us += us
         while self._phys_us >= 500:
             self.bus.step(0.0005)

@@ -4,7 +4,7 @@
 # (text); stdout carries only the board's bytes to the host; control replies go to stderr.
 import sys
 
-from firmware.hal.sim import _enter, _leave
+from boardsim.hal import _enter, _leave
 
 try:
     import select
