@@ -24,7 +24,7 @@ def _int(text, lo, hi, what):
     try:
         v = int(text)
     except ValueError:
-        raise ValueError("%s must be a whole number, not %r" % (what, text))
+        raise ValueError("%s must be a whole number, not %r" % (what, text)) from None
     if v < lo or v > hi:
         raise ValueError("%s %d is outside %d..%d" % (what, v, lo, hi))
     return v
@@ -87,7 +87,7 @@ class EmulatedBoard:
                 try:
                     value = float(args[2])
                 except ValueError:
-                    raise ValueError("VALUE must be a number, not %r" % args[2])
+                    raise ValueError("VALUE must be a number, not %r" % args[2]) from None
                 if not value >= 0 or value > 1e6:
                     raise ValueError("VALUE %s is outside 0..1e6" % args[2])
             self.servos.inject(args[0], sid, value)
