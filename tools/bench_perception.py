@@ -24,9 +24,10 @@ sys.path.insert(0, os.path.join(ROOT, "host"))
 import numpy as np  # noqa: E402
 
 from hybridctl.perception.calibration import rotation_deg  # noqa: E402
-from hybridctl.perception.camera import SceneCamera, random_table_scene  # noqa: E402
-from hybridctl.perception.render import render  # noqa: E402
 from hybridctl.perception.tags import TagDetector, TagTracker  # noqa: E402
+from hybridctl.sim.camera import scene_camera  # noqa: E402
+from hybridctl.sim.render import render  # noqa: E402
+from hybridctl.sim.scene import random_table_scene  # noqa: E402
 
 SETTINGS = {
     "default": dict(quad_decimate=2.0, quad_sigma=0.0, min_margin=0.0),  # pupil-apriltags' own
@@ -52,7 +53,7 @@ def main() -> int:
                 spec = random_table_scene(np.random.default_rng(5000 + s), {1: size, 2: size, 3: size}, **cv)
                 if cond == "noisy":
                     spec.gain = 0.8
-                cam = SceneCamera(spec)
+                cam = scene_camera(spec)
                 scenes.append((cam.grab()[0], cam.truth_cam_T_tag(), cam.intr))
             times: dict[str, float] = {}
             for name, det in dets.items():
@@ -86,7 +87,7 @@ def main() -> int:
     scenes = []
     for s in range(args.scenes):
         spec = random_table_scene(np.random.default_rng(6000 + s), {1: 0.03, 2: 0.03}, distance_m=(0.6, 0.85))
-        cam = SceneCamera(spec)
+        cam = scene_camera(spec)
         scenes.append((cam.grab()[0], cam.truth_cam_T_tag(), cam.intr))
     for name, det in dets.items():
         ts, found = [], 0
@@ -108,7 +109,7 @@ def stream(n_scenes: int, frames: int = 60) -> None:
     for s in range(min(n_scenes, 4)):
         rng = np.random.default_rng(7000 + s)
         spec = random_table_scene(rng, {1: 0.03, 2: 0.03, 3: 0.05}, distance_m=(0.4, 0.6), tilt_deg=15)
-        cam = SceneCamera(spec)
+        cam = scene_camera(spec)
         truth = cam.truth_cam_T_tag()
         sizes = {t.tag_id: t.size_m for t in spec.tags}
         det, tr = TagDetector(), TagTracker(TagDetector())

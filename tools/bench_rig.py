@@ -29,10 +29,12 @@ sys.path.insert(0, os.path.join(ROOT, "host"))
 sys.path.insert(0, ROOT)
 
 from hybridctl import task as T  # noqa: E402
-from hybridctl.recording import read_demo  # noqa: E402
-from hybridctl.rig import SimRig  # noqa: E402
-from hybridctl.session import run, teach  # noqa: E402
-from hybridctl.sim.scene import DOWN, VirtualDemonstrator, demo_scene, random_scene  # noqa: E402
+from hybridctl.demos import read_demo  # noqa: E402
+from hybridctl.geometry import DOWN  # noqa: E402
+from hybridctl.run import run  # noqa: E402
+from hybridctl.sim.rig import SimRig  # noqa: E402
+from hybridctl.sim.scene import demo_scene, random_scene  # noqa: E402
+from hybridctl.teach import teach  # noqa: E402
 
 
 def pct(a):
@@ -43,7 +45,7 @@ def pct(a):
 def main():
     task = T.load("stack")
     with tempfile.TemporaryDirectory() as d, SimRig(task, demo_scene(task), runtime="micropython") as rig:
-        dem = VirtualDemonstrator(task, rig.scene, rig.robot, rig.press, rig.release)
+        dem = rig.demonstrator()
         tr = teach(rig, os.path.join(d, "demo.mcap"), dem)
         demo = read_demo(os.path.join(d, "demo.mcap"))
         states = []

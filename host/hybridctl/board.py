@@ -1,6 +1,6 @@
 """Host client of the tendon board: handshake, clock model, STATE stream, commands.
 
-    with BoardClient(open_link("/dev/ttyACM0")) as board:
+    with BoardClient(open_link("/dev/ttyACM0")  # hybridctl.devices.open_link) as board:
         board.connect()
         board.set_mode("RUN")
         board.send_ref(5000, 3000)
@@ -25,6 +25,7 @@ from typing import Any
 from protocol import codec as C
 
 from .link import Link, LinkLost
+from .loop import helper_priority
 
 MODES = {name: v for name, v in C.MODES}
 MODE_NAMES = {v: name for name, v in C.MODES}
@@ -228,8 +229,6 @@ class BoardClient:
         return seq
 
     def _read_loop(self) -> None:
-        from .loop import helper_priority
-
         helper_priority()  # the stream is timed on arrival, the clock model's input
         while not self._stop.is_set():
             try:
@@ -281,8 +280,6 @@ class BoardClient:
             self._replies.put(m)
 
     def _keepalive_loop(self) -> None:
-        from .loop import helper_priority
-
         helper_priority()
         last_sync = 0.0
         while not self._stop.wait(0.05):

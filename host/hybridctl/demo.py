@@ -10,17 +10,27 @@ tolerance is the task's [sim] tolerance_m.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .recording import read_demo
-from .rig import SimRig
-from .session import RunRefused, run, teach
-from .sim.scene import TABLE_Z, VirtualDemonstrator, demo_scene, random_scene, rot_z
+from .board import BoardError
+from .demos import read_demo
+from .geometry import rot_z
+from .link import LinkLost
+from .plot import plot_recording
+from .robot.base import RobotError
+from .run import RunRefused, run
+from .session import SessionError
+from .sim.demonstrator import VirtualDemonstrator
+from .sim.rig import SimRig
+from .sim.scene import TABLE_Z, demo_scene, random_scene
 from .task import Task
+from .teach import teach
+from .transport.plot import plot_transport
 
 
 @dataclass
@@ -78,8 +88,6 @@ def demo(
         echo(f"  {tr.loop.line()}")
         d = read_demo(demo_path)
         if plots:
-            from .plot import plot_recording
-
             plot_recording(demo_path, os.path.join(out_dir, f"{task.name}-demo.png"))
         for i in range(runs):
             scene = random_scene(task, rng)
@@ -93,8 +101,8 @@ def demo(
                         i + 1,
                         scene.to_json(),
                         [],
-                        float("nan"),
-                        float("nan"),
+                        math.nan,
+                        math.nan,
                         0,
                         [],
                         e.result.t_transport_ms,
@@ -102,6 +110,12 @@ def demo(
                         str(e).splitlines()[0],
                     )
                 )
+                continue
+            except (SessionError, BoardError, LinkLost, RobotError) as e:
+                # the run ended safely (arm holding, tendons in HOLD): a row of the table, and on
+                rows.append(RunRow(i + 1, scene.to_json(), [], math.nan, math.nan, 0, [], math.nan, False, f"ended: {e}"))
+                if rig.board.state().mode == "FAULT":
+                    rig.board.clear_fault()  # the next scene starts from a clear board
                 continue
             assert r.actual is not None and r.t_exec is not None and r.loop is not None and r.transport is not None
             errs = contact_errors(task, tr, r.actual, r.t_exec, task.speed, scene)
@@ -121,8 +135,6 @@ def demo(
                 )
             )
             if plots:
-                from .transport.plot import plot_transport
-
                 plot_transport(
                     d, r.transport, os.path.join(out_dir, f"{task.name}-run{i + 1}.png"), title=f"{task.name} run {i + 1}"
                 )

@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import select
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -420,8 +421,40 @@ def servo_server(bus: servosim.SimBus, link: str | None = None) -> PtyServer:
     return PtyServer(handle, tick, link)
 
 
+def parse_ids(text: str) -> list[int]:
+    """Servo ids as a user writes them, "1,2": distinct whole numbers 0-252 (the id register's range)."""
+    try:
+        ids = [int(i) for i in text.split(",")]
+    except ValueError:
+        raise EmulatorError(f"{text!r}: give servo ids as whole numbers, comma-separated, e.g. 1,2") from None
+    bad = [i for i in ids if not 0 <= i <= 252]
+    if bad:
+        raise EmulatorError(f"servo id(s) {bad} outside 0-252 (the Dynamixel id range)")
+    if len(set(ids)) != len(ids):
+        raise EmulatorError(f"{text!r}: each servo needs its own id")
+    return ids
+
+
+def stop_on_sigterm() -> None:
+    """A SIGTERM raises KeyboardInterrupt in the main thread, so that a command's cleanup runs."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def make_servos(ids, model: int) -> servosim.SimBus:
     return servosim.SimBus([servosim.SimServo(i, model) for i in ids])
 
 
-__all__ = ["Emulator", "EmulatorError", "control", "make_servos", "micropython_exe", "servo_server"]
+__all__ = [
+    "Emulator",
+    "EmulatorError",
+    "control",
+    "make_servos",
+    "micropython_exe",
+    "parse_ids",
+    "servo_server",
+    "stop_on_sigterm",
+]

@@ -9,6 +9,9 @@ import sys
 import tempfile
 import time
 
+from .board import BoardClient, BoardError
+from .link import LinkError, SerialLink
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # What the board runs is firmware/ whole and the protocol codec. Left behind: tests, docs,
 # and the protocol's spec and vectors. (The board's fakes live in host/boardsim/.)
@@ -72,9 +75,6 @@ def flash(port: str, dry_run: bool = False, echo=print) -> None:
 
 def verify(port: str, timeout: float = 8.0):
     """HELLO after the reset: firmware version, protocol version and schema hash."""
-    from .board import BoardClient, BoardError
-    from .link import LinkError, SerialLink
-
     deadline = time.monotonic() + timeout
     last: Exception | None = None
     while time.monotonic() < deadline:

@@ -240,16 +240,3 @@ class CanFdLink(Link):
         except (can.CanError, OSError) as e:
             self.close()
             raise LinkLost(f"{self.name}: receive failed ({e})") from e
-
-
-def open_link(spec: str, baudrate: int = 115200) -> Link:
-    """A link from a user's string: a port path, a pyserial URL, or `can:IFACE:CHANNEL[:NODE]`."""
-    if spec.startswith("can:"):
-        parts = spec.split(":")
-        if len(parts) not in (3, 4):
-            raise LinkError(f"bad CAN link {spec!r}: use can:INTERFACE:CHANNEL[:NODE], e.g. can:socketcan:can0:1")
-        node = int(parts[3]) if len(parts) == 4 else 1
-        link: Link = CanFdLink(parts[2], interface=parts[1], node=node)
-    else:
-        link = SerialLink(spec, baudrate=baudrate)
-    return link

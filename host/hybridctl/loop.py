@@ -37,6 +37,7 @@ class LoopReport:
     jitter_ms: dict = field(default_factory=dict)
     step_ms: dict = field(default_factory=dict)
     realtime: str = "off"  # "SCHED_FIFO n", or why not
+    span_periods: int = 0  # periods on the grid from the first step's start to the last's
 
     def line(self) -> str:
         j = self.jitter_ms
@@ -185,4 +186,5 @@ class RateLoop:
             _stats(jitter),
             _stats(np.array(self.costs) * 1e3),
             self.realtime,
+            int(round((s[-1] - s[0]) / self.period)) if len(s) > 1 else 0,
         )

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from .recording import read_recording
 
 
@@ -46,16 +44,3 @@ def plot_recording(path: str, out: str) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
-
-
-def export_csv(path: str, out: str) -> int:
-    """The demonstration as the transport's CSV (t,x,y,z,qx,qy,qz,qw,l1,l2)."""
-    from .recording import read_demo
-
-    d = read_demo(path)
-    a = np.column_stack([d.t, d.pos, d.quat, d.tendon])
-    with open(out, "w") as f:
-        f.write("t,x,y,z,qx,qy,qz,qw,l1,l2\n")
-        for row in a:
-            f.write(",".join(repr(float(v)) for v in row) + "\n")
-    return len(a)

@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from .loop import helper_priority
+
 FORMAT_VERSION = "1"
 TENDON_NAMES = ["tendon1", "tendon2"]
 
@@ -104,8 +106,6 @@ class Recorder:
         self._flusher.start()
 
     def _flush_loop(self) -> None:
-        from .loop import helper_priority
-
         helper_priority()  # it holds the interpreter lock while it serialises chunks
         while not self._stop.wait(self._flush_interval):
             try:
@@ -279,28 +279,3 @@ def read_recording(path: str) -> Recording:
         if ef and all(len(x) == len(ef[0]) and len(x) > 0 for x in ef):
             rec.effort[topic] = np.asarray(ef, dtype=float)[order]
     return rec
-
-
-def read_demo(path: str, source: Any = None):
-    """A recording from `hybridctl teach` as a transport Demo (poses, references, source keypoints)."""
-    from .transport.core import Demo, TransportError
-    from .transport.io import _kp
-
-    rec = read_recording(path)
-    try:
-        pose = rec.topic("/tool/pose")
-        ref = rec.topic("/tendon/reference")
-    except RecordingError as e:
-        raise TransportError(f"{path} is not a teach recording: {e}") from None
-    if len(pose.t_ns) < 2:
-        raise TransportError(f"{path} holds {len(pose.t_ns)} pose samples; a demonstration needs at least 2")
-    t = (pose.t_ns - pose.t_ns[0]) * 1e-9
-    keep = np.concatenate([[True], np.diff(pose.t_ns) > 0])
-    tr = (ref.t_ns - pose.t_ns[0]) * 1e-9
-    tendon = np.column_stack([np.interp(t, tr, ref.values[:, k]) for k in range(2)])
-    if source is None:
-        raw = rec.metadata.get("source_keypoints", {}).get("json")
-        source = [_kp(o, path) for o in json.loads(raw)] if raw else []
-    name = os.path.splitext(os.path.basename(path))[0]
-    meta = {"format": "mcap", "complete": rec.complete, **rec.metadata.get("hybridctl", {})}
-    return Demo(t[keep], pose.values[keep, :3], pose.values[keep, 3:7], tendon[keep], source, name, meta)

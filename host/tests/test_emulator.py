@@ -106,10 +106,14 @@ def test_garbage_on_the_line_is_survived(emu):
     try:
         os.write(emu.master, b"\x00garbage\x01\x02\x03\xff" * 50 + b"\x00")  # noise towards the host
         b.link.write(os.urandom(500) + b"\x00")  # noise towards the board
+        before = b.state().fields["crc_errors"]
+        raw = bytearray(C.encode_raw("HEARTBEAT", 1, 0))
+        raw[-1] ^= 0x01  # a frame whose CRC is wrong: framed right, so the board counts it
+        b.link.write(b"\x00" + C.cobs_encode(bytes(raw)) + b"\x00")
         b.set_mode("HOLD")
         st = b.state(newer_than=b.state())
         assert st.mode == "HOLD" and b.decoder.bad_frames > 0
-        assert st.fields["crc_errors"] + 0 >= 0
+        assert st.fields["crc_errors"] == before + 1  # the board counted the frame it had to drop
     finally:
         b.close()
 

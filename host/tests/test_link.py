@@ -6,7 +6,8 @@ import uuid
 
 import pytest
 
-from hybridctl.link import CANFD_LENGTHS, CanFdLink, LinkError, LinkLost, SerialLink, open_link
+from hybridctl.devices import open_link
+from hybridctl.link import CANFD_LENGTHS, CanFdLink, LinkError, LinkLost, SerialLink
 from protocol import codec as c
 
 

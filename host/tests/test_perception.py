@@ -14,26 +14,21 @@ import sys
 import numpy as np
 import pytest
 
+from hybridctl.geometry import Intrinsics
 from hybridctl.perception.calibration import View, load_calibration, rotation_deg, save_calibration, solve, view_poses
-from hybridctl.perception.camera import (
-    ImageCamera,
-    SceneCamera,
-    SceneSpec,
-    SceneTag,
-    intrinsics_from_dict,
-    random_table_scene,
-    realsense_available,
-)
-from hybridctl.perception.commands import DetectConfig, config_from, detect
-from hybridctl.perception.render import Intrinsics, render
-from hybridctl.perception.tags import PerceptionError, TagDetector
+from hybridctl.perception.camera import Camera, ImageCamera, intrinsics_from_dict, realsense_available
+from hybridctl.perception.commands import config_from, detect
+from hybridctl.perception.tags import DetectConfig, PerceptionError, TagDetector
+from hybridctl.sim.camera import scene_camera
+from hybridctl.sim.render import render
+from hybridctl.sim.scene import SceneSpec, SceneTag, random_table_scene
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 
 
 def _cfg(size: float) -> DetectConfig:
-    return DetectConfig({}, size, None, {}, {}, None)
+    return DetectConfig(default_size=size)
 
 
 def _errors(size: float, seeds: range, tags_per_scene: int = 3) -> tuple[list[float], list[float]]:
@@ -42,7 +37,7 @@ def _errors(size: float, seeds: range, tags_per_scene: int = 3) -> tuple[list[fl
     for seed in seeds:
         rng = np.random.default_rng(seed)
         spec = random_table_scene(rng, {10 + k: size for k in range(tags_per_scene)})
-        cam = SceneCamera(spec)
+        cam = scene_camera(spec)
         kps, frame = detect(cam, _cfg(size), 5, detector=det)
         assert frame == "camera"
         truth = cam.truth_cam_T_tag()
@@ -50,7 +45,7 @@ def _errors(size: float, seeds: range, tags_per_scene: int = 3) -> tuple[list[fl
         for k in kps:
             T = truth[k.tag_id]
             pos.append(float(np.linalg.norm(k.position - T[:3, 3])) * 1000)
-            from hybridctl.transport.rotations import quat_to_matrix
+            from hybridctl.geometry import quat_to_matrix
 
             R = quat_to_matrix(k.orientation_xyzw[None])[0]
             rot.append(rotation_deg(R, T[:3, :3]))
@@ -167,7 +162,7 @@ def test_no_tag_in_view_names_what_was_expected():
     spec.tags[0].T = spec.tags[0].T.copy()
     spec.tags[0].T[:3, 3] = [3.0, 3.0, 0.0]  # far out of view
     with pytest.raises(PerceptionError, match=r"tag\(s\) \[13, 14\] not seen.*saw none"):
-        detect(SceneCamera(spec), config_from("stack", None), 2)
+        detect(scene_camera(spec), config_from("stack", None), 2)
 
 
 def test_wrong_family_is_named():
@@ -175,7 +170,7 @@ def test_wrong_family_is_named():
     T = np.eye(4)
     T[:3, 3] = [0.0, 0.0, 0.35]
 
-    class Cam25h9:
+    class Cam25h9(Camera):
         serial = "x"
 
         def __init__(self):
@@ -183,9 +178,6 @@ def test_wrong_family_is_named():
 
         def grab(self):
             return render([(4, 0.05, T)], intr, family="tag25h9"), 0.0, None
-
-        def close(self):
-            pass
 
     with pytest.raises(PerceptionError, match=r"another family \(tag25h9 ids \[4\]\)"):
         detect(Cam25h9(), _cfg(0.05), 1)
@@ -200,17 +192,17 @@ def test_wrong_size_in_config_is_caught_by_the_table(tmp_path):
         "[workspace]\nlow = [0.1, -0.5, -0.1]\nhigh = [0.9, 0.5, 0.6]\ntable_z = 0.0\n"
     )
     with pytest.raises(PerceptionError, match=r"tag 13 is seen .* from the table.*a tag of 30\.\d mm would be on the table"):
-        detect(SceneCamera(spec), config_from(str(task), None), 3)
+        detect(scene_camera(spec), config_from(str(task), None), 3)
     # with the right size it passes, in the base frame, within 4 mm of the truth (a 3 cm tag)
     task.write_text(task.read_text().replace("size_m = 0.05", "size_m = 0.03"))
-    kps, frame = detect(SceneCamera(spec), config_from(str(task), None), 3)
+    kps, frame = detect(scene_camera(spec), config_from(str(task), None), 3)
     assert frame == "panda_link0" and kps[0].name == "cup"
     assert float(np.linalg.norm(kps[0].position - [0.52, 0.03, 0.0])) < 0.004
 
 
 def test_missing_calibration_with_an_arm_pose(tmp_path):
     spec = _one_tag_scene(with_arm=False)
-    img = SceneCamera(spec).grab()[0]
+    img = scene_camera(spec).grab()[0]
     import cv2
 
     png = str(tmp_path / "f.png")
@@ -236,7 +228,7 @@ def _cli(*args, cwd=None, timeout=120):
 
 def test_detect_cli_on_images_with_intrinsics_matches_the_truth(tmp_path):
     spec = random_table_scene(np.random.default_rng(4242), {3: 0.05, 8: 0.05})
-    cam = SceneCamera(spec)
+    cam = scene_camera(spec)
     import cv2
 
     args = []
@@ -308,7 +300,7 @@ def test_realsense_recording_plays_back_through_the_real_pipeline(tmp_path):
 
     spec = random_table_scene(np.random.default_rng(777), {5: 0.05, 6: 0.05})
     spec.intr = Intrinsics(640, 480, 431.5, 431.0, 318.2, 241.7)
-    src = SceneCamera(spec)
+    src = scene_camera(spec)
     path = str(tmp_path / "scene.db3")
     assert record(path, src, 6) == 6
     cam = RealSenseCamera(playback=path)
@@ -362,7 +354,7 @@ def _moving_stream(n: int, step_m: float, hidden=()):
     """Frames of a camera sliding over three tags; tag 3 is out of view in the frames `hidden`."""
     rng = np.random.default_rng(77)
     spec = random_table_scene(rng, {1: 0.03, 2: 0.03, 3: 0.05}, distance_m=(0.45, 0.5), tilt_deg=10)
-    cam = SceneCamera(spec)
+    cam = scene_camera(spec)
     truth = cam.truth_cam_T_tag()
     sizes = {t.tag_id: t.size_m for t in spec.tags}
     for k in range(n):
@@ -416,7 +408,7 @@ def test_one_detector_pass_gives_each_size_the_pose_a_pass_at_that_size_gives():
 
     rng = np.random.default_rng(31)
     spec = random_table_scene(rng, {1: 0.03, 2: 0.05, 3: 0.04})
-    cam = SceneCamera(spec)
+    cam = scene_camera(spec)
     img = cam.grab()[0]
     sizes = {1: 0.03, 2: 0.05, 3: 0.04}
     got = {d.tag_id: d for d in TagDetector().detect(img, cam.intr, sizes)}

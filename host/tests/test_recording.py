@@ -10,7 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from hybridctl.recording import Recorder, read_demo, read_recording
+from hybridctl.demos import read_demo
+from hybridctl.recording import Recorder, read_recording
 
 
 def _write(path, n=200, rate=50.0):

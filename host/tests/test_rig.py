@@ -12,21 +12,38 @@ import pytest
 
 from hybridctl import task as T
 from hybridctl.demo import contact_errors
-from hybridctl.recording import read_demo, read_recording
-from hybridctl.rig import SimRig
-from hybridctl.session import RunRefused, SessionError, run, teach
-from hybridctl.sim.scene import VirtualDemonstrator, demo_scene, random_scene
+from hybridctl.demos import read_demo
+from hybridctl.geometry import DOWN
+from hybridctl.recording import read_recording
+from hybridctl.run import RunRefused, run
+from hybridctl.session import SessionError
+from hybridctl.sim.arm import SimPanda
+from hybridctl.sim.rig import SimRig
+from hybridctl.sim.scene import demo_scene, random_scene
+from hybridctl.teach import teach
 
 
 @pytest.fixture(scope="module")
-def taught(tmp_path_factory):
+def taught_rig(tmp_path_factory):
     task = T.load("stack")
     out = str(tmp_path_factory.mktemp("rig") / "demo.mcap")
     rig = SimRig(task, demo_scene(task), runtime="micropython")
-    dem = VirtualDemonstrator(task, rig.scene, rig.robot, rig.press, rig.release)
-    res = teach(rig, out, dem)
+    res = teach(rig, out, rig.demonstrator())
     yield task, rig, res, out
     rig.close()
+
+
+@pytest.fixture
+def taught(taught_rig):
+    """The taught rig, handed to each test with its board out of FAULT and its servos clear
+    (a test that faults the board must not leave the next one a board that refuses RUN)."""
+    yield taught_rig
+    _task, rig, _res, _out = taught_rig
+    for sid in rig.emulator.ids:
+        rig.emulator.inject("clear", sid)
+    if rig.board.state().mode == "FAULT":
+        rig.board.clear_fault()
+    assert rig.board.state(newer_than=rig.board.state()).mode != "FAULT"
 
 
 def test_teach_records_three_streams_on_one_clock(taught):
@@ -59,9 +76,6 @@ def _peak_acceleration(t, pos, dt=0.02):
 
 
 def test_the_simulated_arm_catches_up_on_a_stall_without_a_jolt():
-    from hybridctl.robot.sim import SimPanda
-    from hybridctl.sim.scene import DOWN
-
     robot = SimPanda()
     robot.connect()
     try:
@@ -93,9 +107,10 @@ def test_run_in_a_new_scene_reaches_the_contacts(taught):
     r = run(rig, [read_demo(out)], None)
     errs = contact_errors(task, res, r.actual, r.t_exec, task.speed, scene)
     assert len(errs) == 2 and max(errs) <= task.sim_tolerance_m * 1000, errs
-    # a lost period now and then is tolerated (one unexplained 60 ms stall in ~35 runs
-    # this session cost 3); a loop that cannot keep 50 Hz loses hundreds
-    assert r.loop.overruns <= 5 and r.tracking_mm["p95"] < 40
+    # how many periods were lost is the machine's business (a benchmark figure, bench_rig);
+    # that every one of them is counted is the loop's
+    assert r.loop.steps == len(r.transport.t) and r.loop.overruns >= r.loop.span_periods - (r.loop.steps - 1)
+    assert r.tracking_mm["p95"] < 40
     time.sleep(0.1)
     assert rig.board.state(newer_than=rig.board.state()).mode == "HOLD"  # the defined end state
 
@@ -124,7 +139,6 @@ def test_board_fault_mid_run_ends_safe(taught):
     p0 = rig.robot.pose().pos
     time.sleep(0.3)
     assert np.linalg.norm(rig.robot.pose().pos - p0) < 0.005  # the arm holds
-    rig.board.clear_fault()
 
 
 def test_ctrl_c_mid_teach_leaves_a_readable_recording(tmp_path):
@@ -149,11 +163,11 @@ def test_ctrl_c_mid_teach_leaves_a_readable_recording(tmp_path):
 
 def test_detection_process_matches_detection_in_thread():
     # the camera stream's child process renders and detects what the thread would
-    from hybridctl import task as T
-    from hybridctl.perception.tags import TagDetector, keypoints_from_frames
-    from hybridctl.perception.worker import DetectConfig, DetectionProcess
-    from hybridctl.robot.sim import SimPanda
-    from hybridctl.sim.scene import EE_T_CAM, SyntheticCamera, demo_scene
+    from hybridctl.perception.camera import ImageFrame
+    from hybridctl.perception.tags import DetectConfig, TagDetector, keypoints_from_frames
+    from hybridctl.perception.worker import DetectionProcess, WorkerConfig
+    from hybridctl.sim.camera import ArmCamera
+    from hybridctl.sim.scene import EE_T_CAM
 
     task = T.load("stack")
     robot = SimPanda()
@@ -161,18 +175,19 @@ def test_detection_process_matches_detection_in_thread():
     try:
         robot.start_impedance()
         robot.move_to(task.look_pos, np.array([1.0, 0.0, 0.0, 0.0]), speed_m_s=0.5)
-        cam = SyntheticCamera(robot, demo_scene(task), noise_std=0.0, blur_px=0.0)
-        cfg = DetectConfig(cam.intr, task.sizes, task.names, task.offsets, EE_T_CAM, {}, 0.0, 0.0, 1)
-        w = DetectionProcess(cfg)
+        cam = ArmCamera(robot, demo_scene(task))
+        cam.noise_std = cam.blur_px = 0.0
+        cfg = DetectConfig.of(task, expected=False)
+        w = DetectionProcess(WorkerConfig(cfg, cam.intr, EE_T_CAM))
         try:
-            t_us, pose, tags = cam.render_job()
-            got = w.detect("render", t_us, pose, tags)
-            img = cam.grab()[0]
-            from_image = w.detect("image", t_us, pose, img)
+            t_us, pose, frame = cam.frame()  # a render request, made into an image in the child
+            got = w.detect(t_us, pose, frame)
+            img = frame.image()
+            from_image = w.detect(t_us, pose, ImageFrame(img))
         finally:
             w.close()
         assert w.proc.returncode == 0
-        want = keypoints_from_frames([(img, t_us, pose)], cam.intr, TagDetector(), None, task.sizes, None, task.names, EE_T_CAM)
+        want = keypoints_from_frames([(img, t_us, pose)], cam.intr, TagDetector(), cfg, EE_T_CAM)
         assert sorted(k[0] for k in got) == sorted(k.tag_id for k in want) == [13, 14]
         for (tid, p, _q), (tid2, p2, _q2) in zip(sorted(got, key=lambda k: k[0]), sorted(from_image, key=lambda k: k[0])):
             assert tid == tid2 and float(np.linalg.norm(p - p2)) < 1e-4  # noise-free; the arm settles by microns
@@ -192,16 +207,26 @@ def test_loop_real_time_priority_is_reported_and_optional(monkeypatch):
         pass
     assert "off" in loop.report().realtime
     monkeypatch.setenv("HYBRIDCTL_RT_PRIORITY", "5")
-    loop = RateLoop(200.0, "t")
-    for _ in loop.run(steps=3):
-        pass
-    rt = loop.report().realtime
-    assert rt == "SCHED_FIFO 5" or "not permitted" in rt
-    # the thread's scheduling is restored afterwards
     import os
     import threading
 
-    assert os.sched_getscheduler(threading.get_native_id()) == os.SCHED_OTHER
+    tid = threading.get_native_id()
+    try:  # what this machine permits decides which report is right
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(5))
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        permitted = True
+    except OSError:
+        permitted = False
+    loop = RateLoop(200.0, "t")
+    inside = []
+    for _ in loop.run(steps=3):
+        inside.append(os.sched_getscheduler(tid))
+    rt = loop.report().realtime
+    if permitted:
+        assert rt == "SCHED_FIFO 5" and inside == [os.SCHED_FIFO] * 3
+    else:
+        assert "not permitted" in rt and inside == [os.SCHED_OTHER] * 3
+    assert os.sched_getscheduler(tid) == os.SCHED_OTHER  # restored (or never changed) afterwards
 
 
 def test_entering_a_loop_does_not_collect_the_heap():

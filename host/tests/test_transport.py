@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import SEED_TASKS
+from hybridctl.geometry import matrix_to_quat, polar_quat, quat_mul, quat_to_matrix, resample_at, resample_index
 from hybridctl.transport import (
     Demo,
     Keypoint,
@@ -24,7 +25,6 @@ from hybridctl.transport import (
     transport,
 )
 from hybridctl.transport.io import write_csv
-from hybridctl.transport.rotations import matrix_to_quat, polar_quat, quat_mul, quat_to_matrix, resample_at, resample_index
 
 pytestmark = pytest.mark.filterwarnings("error")
 

@@ -26,7 +26,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .render import Intrinsics
+from ..geometry import Intrinsics, pose_matrix
+from ..robot.base import Robot
+from .camera import Camera
 from .tags import Detection, PerceptionError, TagDetector, average, tag_corners
 
 METHODS = ("TSAI", "PARK", "HORAUD", "ANDREFF", "DANIILIDIS")
@@ -195,7 +197,7 @@ def look_at(cam_pos: np.ndarray, target: np.ndarray, roll_deg: float = 0.0) -> n
     return T
 
 
-def capture(camera, detector: TagDetector, tag_id: int, size_m: float, frames: int, robot=None) -> View:
+def capture(camera: Camera, detector: TagDetector, tag_id: int, size_m: float, frames: int, robot: Robot | None = None) -> View:
     """Take `frames` frames at the current pose; each keeps the arm pose of its own time."""
     v = View()
     for _ in range(frames):
@@ -203,8 +205,6 @@ def capture(camera, detector: TagDetector, tag_id: int, size_m: float, frames: i
         if base_T_ee is None:
             if robot is None:
                 raise PerceptionError("calibration needs the arm pose of every frame: give the robot")
-            from ..sim.scene import pose_matrix
-
             p = robot.pose()
             base_T_ee = pose_matrix(p.pos, p.quat)
         dets = [d for d in detector.detect(img, camera.intr, {tag_id: size_m}, None, t) if d.tag_id == tag_id]
@@ -214,9 +214,13 @@ def capture(camera, detector: TagDetector, tag_id: int, size_m: float, frames: i
     return v
 
 
-def check(views: list[View], ee_T_cam: np.ndarray) -> dict:
+CHECK_LIMIT_MM = 5.0  # a calibration whose re-measured tag moves more than this is redone
+
+
+def check(views: list[View], ee_T_cam: np.ndarray, limit_mm: float = CHECK_LIMIT_MM) -> dict:
     """Re-measure a stored calibration: the tag's pose in the base frame through every view
-    should not move; its spread is the calibration's error as the system will see it."""
+    should not move; its spread is the calibration's error as the system will see it, and
+    `ok` says whether it is within `limit_mm`."""
     views = [v for v in views if v.detections]
     if len(views) < 2:
         raise PerceptionError(f"--check needs the tag seen from at least 2 poses, got {len(views)}")
@@ -228,6 +232,8 @@ def check(views: list[View], ee_T_cam: np.ndarray) -> dict:
         "tag_position_m": [round(float(x), 5) for x in mean],
         "tag_spread_mm": round(float(np.linalg.norm(pos - mean, axis=1).max() * 1000), 3),
         "tag_spread_deg": round(max(rotation_deg(tags[0], T) for T in tags), 3),
+        "limit_mm": limit_mm,
+        "ok": bool(np.linalg.norm(pos - mean, axis=1).max() * 1000 <= limit_mm),
     }
 
 

@@ -1,27 +1,72 @@
-"""Cameras: a RealSense (D405) through pyrealsense2, playback of a RealSense recording,
-and a synthetic camera that renders tags at known poses.
-
-Every camera has `intr` (Intrinsics), `serial`, `grab() -> (grey image, host time in us,
-base_T_ee at that time or None)` and `close()`.
+"""Cameras: one interface, and the real ones behind it: a RealSense (D405) through
+pyrealsense2, playback of a RealSense recording, and image files. The synthetic camera of
+the simulated rig implements the same interface in sim/camera.py.
 
 pyrealsense2 is optional and imported lazily: `pip install 'hybridctl[realsense]'`. It
 needs the system library libusb-1.0; where that is not installed, the `libusb-package`
 wheel (part of the extra) provides one, loaded before pyrealsense2 so that its loader
-finds it. The robot-mounted synthetic camera of the simulated rig is in sim/scene.py;
-`SceneCamera` here renders a static scene described in a JSON file.
+finds it.
 """
 
 from __future__ import annotations
 
-import json
+import math
 import os
 import time
-from dataclasses import dataclass, field
+from abc import ABC, abstractmethod
 
 import numpy as np
 
-from .render import Intrinsics, render
+from ..geometry import Intrinsics
 from .tags import PerceptionError
+
+
+class Frame:
+    """What a detection process needs to make one frame's image: picklable, so that the
+    image can be made where it is detected (a rendered frame is rendered there)."""
+
+    def image(self) -> np.ndarray:
+        raise NotImplementedError
+
+
+class ImageFrame(Frame):
+    def __init__(self, img: np.ndarray) -> None:
+        self.img = img
+
+    def image(self) -> np.ndarray:
+        return self.img
+
+
+class Camera(ABC):
+    """One camera: its intrinsics, its serial, and frames stamped with the host clock.
+
+    `grab()` gives (grey image, host time in us, base_T_ee at that time or None: a camera
+    that knows the arm's pose gives it); `frame()` gives the same as (time, pose, Frame),
+    for detection in another process."""
+
+    name = "camera"
+    intr: Intrinsics
+    serial: str = "unknown"
+    # the camera's mount on the flange where it is known without calibration (a synthetic
+    # camera's); a real camera's comes from `hybridctl calibrate`
+    ee_T_cam: np.ndarray | None = None
+
+    @abstractmethod
+    def grab(self) -> tuple[np.ndarray, float, np.ndarray | None]: ...
+
+    def frame(self) -> tuple[float, np.ndarray | None, Frame]:
+        img, t_us, pose = self.grab()
+        return t_us, pose, ImageFrame(img)
+
+    def close(self) -> None:  # noqa: B027 - most cameras hold nothing to release
+        """Release the device."""
+
+    def __enter__(self) -> Camera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
 
 _RS = None
 
@@ -70,9 +115,11 @@ def _grey(img: np.ndarray) -> np.ndarray:
     return (img[..., :3].astype(np.float32) @ np.array([0.114, 0.587, 0.299], dtype=np.float32) + 0.5).astype(np.uint8)
 
 
-class RealSenseCamera:
+class RealSenseCamera(Camera):
     """Colour stream at 640x480 (60 fps, else 30), factory intrinsics, serial number; or a
     recording's playback."""
+
+    name = "realsense"
 
     def __init__(self, width: int = 640, height: int = 480, fps: int = 60, playback: str | None = None) -> None:
         rs = _rs()
@@ -139,7 +186,7 @@ class RealSenseCamera:
             pass
 
 
-def record(path: str, camera, frames: int, fps: int = 30) -> int:
+def record(path: str, camera: Camera, frames: int, fps: int = 30) -> int:
     """Write `frames` frames of any camera to a RealSense recording (.db3) with its intrinsics
     and serial, through librealsense's own recorder (a software device): the file plays back
     through a normal pipeline, like one recorded from a D405. Returns the frames written."""
@@ -184,162 +231,7 @@ def record(path: str, camera, frames: int, fps: int = 30) -> int:
     return n
 
 
-@dataclass
-class SceneTag:
-    tag_id: int
-    size_m: float
-    T: np.ndarray  # pose in the scene's frame (base, or camera when there is no arm pose)
-
-
-@dataclass
-class SceneSpec:
-    """A static scene for the synthetic camera, as JSON:
-
-        {"tags": [{"tag_id": 3, "size_m": 0.05, "position_m": [...], "orientation_xyzw": [...]}],
-         "base_T_ee": {"position_m": [...], "orientation_xyzw": [...]},   # optional
-         "ee_T_cam": [[...4x4...]],                                        # optional
-         "intrinsics": {"fx": ..., "fy": ..., "cx": ..., "cy": ..., "width": 640, "height": 480},
-         "noise_std": 2.0, "blur_px": 0.6, "gain": 1.0, "seed": 0}
-
-    With base_T_ee, tag poses are in the robot base frame and the camera sits at
-    base_T_ee . ee_T_cam (default: the simulated rig's mount); without it, tag poses are
-    in the camera frame."""
-
-    tags: list[SceneTag]
-    base_T_ee: np.ndarray | None = None
-    ee_T_cam: np.ndarray | None = None
-    intr: Intrinsics = field(default_factory=Intrinsics)
-    noise_std: float = 2.0
-    blur_px: float = 0.6
-    gain: float = 1.0
-    seed: int = 0
-
-    @staticmethod
-    def load(path: str) -> SceneSpec:
-        try:
-            with open(path) as f:
-                d = json.load(f)
-        except (OSError, ValueError) as e:
-            raise PerceptionError(f"cannot read the scene {path}: {e}") from None
-        return SceneSpec.from_dict(d, path)
-
-    @staticmethod
-    def from_dict(d: dict, where: str = "scene") -> SceneSpec:
-        if not isinstance(d.get("tags"), list) or not d["tags"]:
-            raise PerceptionError(f"{where}: 'tags' must list the tags, each with tag_id, size_m, position_m")
-        tags = []
-        for i, t in enumerate(d["tags"]):
-            try:
-                tags.append(SceneTag(int(t["tag_id"]), float(t["size_m"]), pose_from_json(t)))
-            except (KeyError, TypeError, ValueError) as e:
-                raise PerceptionError(f"{where}: tags[{i}] needs tag_id, size_m and position_m ({e})") from None
-        base_T_ee = pose_from_json(d["base_T_ee"]) if d.get("base_T_ee") else None
-        ee_T_cam = np.asarray(d["ee_T_cam"], dtype=float) if d.get("ee_T_cam") is not None else None
-        return SceneSpec(
-            tags,
-            base_T_ee,
-            ee_T_cam,
-            intrinsics_from_dict(d.get("intrinsics") or {}, where) if d.get("intrinsics") else Intrinsics(),
-            float(d.get("noise_std", 2.0)),
-            float(d.get("blur_px", 0.6)),
-            float(d.get("gain", 1.0)),
-            int(d.get("seed", 0)),
-        )
-
-    def to_dict(self) -> dict:
-        from ..transport.rotations import matrix_to_quat
-
-        def pose(T: np.ndarray) -> dict:
-            return {"position_m": T[:3, 3].tolist(), "orientation_xyzw": matrix_to_quat(T[:3, :3][None])[0].tolist()}
-
-        d: dict = {
-            "tags": [{"tag_id": t.tag_id, "size_m": t.size_m, **pose(t.T)} for t in self.tags],
-            "intrinsics": {k: getattr(self.intr, k) for k in ("width", "height", "fx", "fy", "cx", "cy")},
-            "noise_std": self.noise_std,
-            "blur_px": self.blur_px,
-            "gain": self.gain,
-            "seed": self.seed,
-        }
-        if self.base_T_ee is not None:
-            d["base_T_ee"] = pose(self.base_T_ee)
-        if self.ee_T_cam is not None:
-            d["ee_T_cam"] = self.ee_T_cam.tolist()
-        return d
-
-
-def pose_from_json(d: dict) -> np.ndarray:
-    """A 4x4 pose from {"position_m": [x, y, z], "orientation_xyzw"?: [x, y, z, w]} or a 4x4 list."""
-    from ..transport.rotations import quat_to_matrix
-
-    if isinstance(d, list):
-        T = np.asarray(d, dtype=float)
-        if T.shape != (4, 4):
-            raise ValueError("a pose as a matrix must be 4x4")
-        return T
-    T = np.eye(4)
-    p = np.asarray(d["position_m"], dtype=float)
-    if p.shape != (3,):
-        raise ValueError("position_m must be three numbers")
-    T[:3, 3] = p
-    if d.get("orientation_xyzw") is not None:
-        q = np.asarray(d["orientation_xyzw"], dtype=float)
-        if q.shape != (4,) or abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
-            raise ValueError("orientation_xyzw must be a unit quaternion (x, y, z, w)")
-        T[:3, :3] = quat_to_matrix(q[None])[0]
-    return T
-
-
-def intrinsics_from_dict(d: dict, where: str = "intrinsics") -> Intrinsics:
-    """fx, fy, cx, cy (or ppx, ppy as pyrealsense2 names them), optional width, height, coeffs."""
-    try:
-        cx = d["cx"] if "cx" in d else d["ppx"]
-        cy = d["cy"] if "cy" in d else d["ppy"]
-        dist = d.get("dist", d.get("coeffs", [0.0] * 5))
-        return Intrinsics(
-            int(d.get("width", 640)),
-            int(d.get("height", 480)),
-            float(d["fx"]),
-            float(d["fy"]),
-            float(cx),
-            float(cy),
-            [float(x) for x in dist],
-        )
-    except (KeyError, TypeError, ValueError) as e:
-        raise PerceptionError(f"{where}: needs fx, fy, cx, cy (or ppx, ppy) in pixels ({e!r} is missing or wrong)") from None
-
-
-class SceneCamera:
-    """Renders a static SceneSpec: each grab is a new frame (new noise) of the same scene."""
-
-    name = "synthetic"
-
-    def __init__(self, spec: SceneSpec) -> None:
-        from ..sim.scene import EE_T_CAM
-
-        self.spec = spec
-        self.intr = spec.intr
-        self.serial = "synthetic-scene"
-        self.rng = np.random.default_rng(spec.seed)
-        if spec.base_T_ee is not None:
-            ee_T_cam = spec.ee_T_cam if spec.ee_T_cam is not None else EE_T_CAM
-            self.cam_T_frame = np.linalg.inv(spec.base_T_ee @ ee_T_cam)
-        else:
-            self.cam_T_frame = np.eye(4)
-
-    def truth_cam_T_tag(self) -> dict[int, np.ndarray]:
-        return {t.tag_id: self.cam_T_frame @ t.T for t in self.spec.tags}
-
-    def grab(self) -> tuple[np.ndarray, float, np.ndarray | None]:
-        s = self.spec
-        tags = [(t.tag_id, t.size_m, self.cam_T_frame @ t.T) for t in s.tags]
-        img = render(tags, self.intr, blur_px=s.blur_px, noise_std=s.noise_std, gain=s.gain, rng=self.rng)
-        return img, time.perf_counter_ns() / 1000.0, s.base_T_ee
-
-    def close(self) -> None:
-        pass
-
-
-class ImageCamera:
+class ImageCamera(Camera):
     """Frames from image files (PNG, JPEG), one per grab, with the given intrinsics."""
 
     name = "images"
@@ -373,68 +265,46 @@ class ImageCamera:
         self.i += 1
         return img, time.perf_counter_ns() / 1000.0, None
 
-    def close(self) -> None:
-        pass
+
+def intrinsics_from_dict(d: dict, where: str = "intrinsics") -> Intrinsics:
+    """fx, fy, cx, cy (or ppx, ppy as pyrealsense2 names them), optional width, height, coeffs;
+    checked to be a camera: focal lengths of 10 to 100000 px, a principal point and size that
+    are finite and positive."""
+    try:
+        cx = d["cx"] if "cx" in d else d["ppx"]
+        cy = d["cy"] if "cy" in d else d["ppy"]
+        dist = d.get("dist", d.get("coeffs", [0.0] * 5))
+        intr = Intrinsics(
+            _whole(d.get("width", 640)),
+            _whole(d.get("height", 480)),
+            _number(d["fx"]),
+            _number(d["fy"]),
+            _number(cx),
+            _number(cy),
+            [_number(x) for x in dist],
+        )
+    except (KeyError, TypeError, ValueError) as e:
+        raise PerceptionError(f"{where}: needs fx, fy, cx, cy (or ppx, ppy) in pixels ({e!r} is missing or wrong)") from None
+    for name in ("fx", "fy"):
+        v = getattr(intr, name)
+        if not (math.isfinite(v) and 10.0 <= v <= 1e5):
+            raise PerceptionError(
+                f"{where}: {name} = {v} is not a focal length in pixels (10 to 100000; a D405 at 640x480 has about 430)"
+            )
+    if not (0 < intr.width <= 20000 and 0 < intr.height <= 20000):
+        raise PerceptionError(f"{where}: width {intr.width} x height {intr.height} is not an image size (1 to 20000 px)")
+    if not all(math.isfinite(v) for v in (intr.cx, intr.cy, *intr.dist)):
+        raise PerceptionError(f"{where}: cx, cy and the distortion coefficients must be finite numbers")
+    return intr
 
 
-def open_camera(spec: str):
-    """realsense, playback:FILE, or synthetic:SCENE.json."""
-    if spec == "realsense":
-        return RealSenseCamera()
-    if spec.startswith("playback:"):
-        return RealSenseCamera(playback=spec.split(":", 1)[1])
-    if spec.startswith("synthetic:"):
-        return SceneCamera(SceneSpec.load(spec.split(":", 1)[1]))
-    raise PerceptionError(f"unknown camera {spec!r}: realsense, playback:FILE or synthetic:SCENE.json")
+def _number(v: object) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise TypeError(f"{v!r} is not a number")
+    return float(v)
 
 
-def random_table_scene(
-    rng: np.random.Generator,
-    sizes: dict[int, float],
-    distance_m: tuple[float, float] = (0.3, 0.6),
-    tilt_deg: float = 25.0,
-    noise_std: float = 2.0,
-    blur_px: float = 0.6,
-) -> SceneSpec:
-    """Tags lying on a table (z = 0, spread without overlap over what the camera sees) and
-    a camera at 0.3-0.6 m looking down at them, tilted by up to `tilt_deg`: the scenes of
-    the platform, in the camera frame (no arm pose)."""
-    from .calibration import look_at
-
-    d = rng.uniform(*distance_m)
-    tilt = np.radians(rng.uniform(0, tilt_deg))
-    az = rng.uniform(0, 2 * np.pi)
-    centre = np.array([0.0, 0.0, 0.0])
-    cam = centre + d * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
-    base_T_cam = look_at(cam, centre, rng.uniform(-180, 180))
-    cam_T_base = np.linalg.inv(base_T_cam)
-    intr = Intrinsics()
-    half = 0.35 * d * intr.width / intr.fx  # the table half-width in view, with a margin
-    placed: list[tuple[np.ndarray, float]] = []
-    tags = []
-    K = intr.K
-
-    def in_view(p: np.ndarray, size: float) -> bool:
-        # the tag with its white margin, whatever its yaw, well inside the image
-        r = 0.75 * size
-        pts = p + np.array([[r, r, 0], [-r, r, 0], [r, -r, 0], [-r, -r, 0]])
-        c = pts @ cam_T_base[:3, :3].T + cam_T_base[:3, 3]
-        uv = c[:, :2] / c[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-        return bool(np.all(uv >= 15) and np.all(uv[:, 0] <= intr.width - 15) and np.all(uv[:, 1] <= intr.height - 15))
-
-    for tid, size in sizes.items():
-        for _ in range(2000):
-            p = np.array([*rng.uniform(-half, half, 2), 0.0])
-            if in_view(p, size) and all(np.linalg.norm(p[:2] - q[:2]) > 0.75 * (size + s) + 0.01 for q, s in placed):
-                break
-        else:
-            raise ValueError("could not place the tags apart: fewer or smaller tags")
-        placed.append((p, size))
-        yaw = rng.uniform(-np.pi, np.pi)
-        T = np.eye(4)
-        c, s_ = np.cos(yaw), np.sin(yaw)
-        # on the table, z into it (away from a camera above), turned about the vertical
-        T[:3, :3] = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
-        T[:3, 3] = p
-        tags.append(SceneTag(int(tid), float(size), cam_T_base @ T))
-    return SceneSpec(tags, None, None, intr, noise_std, blur_px, 1.0, int(rng.integers(1 << 30)))
+def _whole(v: object) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise TypeError(f"{v!r} is not a whole number")
+    return v

@@ -5,14 +5,17 @@ base_T_tag = base_T_ee(t_frame) . ee_T_cam . cam_T_tag
 
 from __future__ import annotations
 
+import os
+import tempfile
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..geometry import Intrinsics, matrix_to_quat, quat_to_matrix
 from ..transport.core import Keypoint
-from ..transport.rotations import matrix_to_quat, quat_to_matrix
-from .render import Intrinsics
 
 
 class PerceptionError(RuntimeError):
@@ -44,6 +47,66 @@ class Averaged:
     spread_mm: float
     margin: float
     extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class DetectConfig:
+    """What detection knows of the tags: sizes by id (or one size for all), keypoint names,
+    keypoint offsets in the tag frame, the ids that must be seen, the tag family, and the
+    table height against which a wrongly configured size shows."""
+
+    sizes: dict[int, float] = field(default_factory=dict)
+    names: dict[int, str] = field(default_factory=dict)
+    offsets: dict[int, np.ndarray] = field(default_factory=dict)
+    default_size: float | None = None
+    expected: list[int] | None = None
+    table_z: float | None = None
+    family: str = "tag36h11"
+
+    @staticmethod
+    def of(task, expected: bool = True) -> DetectConfig:
+        """A task's tags; `expected`: every one of them must be seen."""
+        return DetectConfig(task.sizes, task.names, task.offsets, None, sorted(task.tags) if expected else None, task.table_z)
+
+
+class LibraryNoise:
+    """The AprilTag C library prints "Error, more than one new minima found." to stderr when
+    a quad fit is ambiguous (harmless: that quad is dropped). Around each detector call fd 2
+    goes to a temporary file; that line is counted, anything else is written back to stderr,
+    and the count is shown once, at the end of a command (cli)."""
+
+    LINE = b"Error, more than one new minima found."
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._lock = threading.Lock()
+
+    @contextmanager
+    def counted(self) -> Iterator[None]:
+        with self._lock, tempfile.TemporaryFile() as tmp:
+            saved = os.dup(2)
+            os.dup2(tmp.fileno(), 2)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+                tmp.seek(0)
+                text = tmp.read()
+            if text:
+                lines = text.splitlines(keepends=True)
+                self.count += sum(1 for ln in lines if ln.strip() == self.LINE)
+                rest = b"".join(ln for ln in lines if ln.strip() != self.LINE)
+                if rest:
+                    os.write(2, rest)
+
+    def summary(self) -> str | None:
+        if not self.count:
+            return None
+        return f"the AprilTag library reported {self.count} ambiguous quad fit(s) ('more than one new minima'): harmless, those quads were dropped"
+
+
+LIBRARY_NOISE = LibraryNoise()
 
 
 PIXEL_CENTRE = 0.5  # where the AprilTag library puts a pixel's centre (see TagDetector.detect)
@@ -111,7 +174,7 @@ class TagDetector:
         # same rotation; the translation in proportion to the size, the object-space error
         # to its square), so a pose for a unit tag is scaled to each tag's own size. Running
         # the detector once per size, as before, doubled the time of a task with two sizes.
-        with self._lock:
+        with self._lock, LIBRARY_NOISE.counted():
             found = self.det.detect(gray, estimate_tag_pose=True, camera_params=params, tag_size=1.0)
         for d in found:
             size = sizes.get(d.tag_id, default_size)
@@ -330,20 +393,18 @@ def keypoints_from_frames(
     frames: list[tuple[np.ndarray, float, np.ndarray | None]],
     intr: Intrinsics,
     detector: TagDetector | TagTracker,
-    expected: list[int] | None,
-    sizes: dict[int, float] | None = None,
-    default_size: float | None = None,
-    names: dict[int, str] | None = None,
+    cfg: DetectConfig,
     ee_T_cam: np.ndarray | None = None,
-    offsets: dict[int, np.ndarray] | None = None,
-    table_z: float | None = None,
-    table_tol_m: float = 0.02,
     require: bool = True,
+    table_tol_m: float = 0.02,
 ) -> list[Keypoint]:
     """Detect in several frames (image, time, base_T_ee at that time or None), average per tag,
-    and express in the base frame. Missing expected tags raise PerceptionError naming them
-    (and, with `require`, so does seeing no tag at all); with `table_z`, a tag that is not
-    on the table raises one naming the size that would put it there."""
+    and express in the base frame (with ee_T_cam and arm poses; else the camera frame).
+    Missing expected tags raise PerceptionError naming them (and, with `require`, so does
+    seeing no tag at all); with the table's height, a tag that is not on the table raises
+    one naming the size that would put it there."""
+    sizes, default_size, names, offsets, table_z = cfg.sizes, cfg.default_size, cfg.names, cfg.offsets, cfg.table_z
+    expected = cfg.expected
     per: dict[int, list[tuple[Detection, np.ndarray | None]]] = {}
     for img, t, base_T_ee in frames:
         for d in detector.detect(img, intr, sizes, default_size, t):

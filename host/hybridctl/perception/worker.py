@@ -1,4 +1,4 @@
-"""Tag detection (and the synthetic camera's rendering) in a child process.
+"""Tag detection in a child process (and, for a synthetic camera, the rendering of its frames).
 
 The camera stream runs beside the 50 Hz teach and run loops. In a thread of the same
 process, its CPU work (AprilTag detection, and on the simulated rig the rendering of each
@@ -8,36 +8,35 @@ child process at a lower priority it takes neither the GIL nor precedence over t
 The child detects with a TagTracker (crops around the tags' last corners): its jobs are
 the frames of one stream.
 
-A job is either an image (a real camera's frame, grabbed in the parent) or a render
-request (the synthetic camera: the arm pose and the scene; the child renders). Each job
-carries its frame's time and arm pose, and the keypoints come back with them, so nothing
-is re-timed.
+A job is a camera's Frame (perception/camera.py): an image grabbed in the parent, or a
+render request that the child makes into an image. Each job carries its frame's time and
+arm pose, and the keypoints come back with them, so nothing is re-timed. Jobs are pickled:
+both ends are this package, on one machine, over a private pipe.
 """
 
 from __future__ import annotations
 
 import os
 import pickle
+import select
 import struct
 import subprocess
 import sys
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from ..geometry import Intrinsics
+from .camera import Frame
+from .tags import LIBRARY_NOISE, DetectConfig, PerceptionError, TagDetector, TagTracker, keypoints_from_frames
+
 
 @dataclass
-class DetectConfig:
-    intr: Any  # render.Intrinsics
-    sizes: dict[int, float]
-    names: dict[int, str]
-    offsets: dict[int, np.ndarray]
+class WorkerConfig:
+    detect: DetectConfig
+    intr: Intrinsics
     ee_T_cam: np.ndarray
-    detector: dict  # TagDetector keyword arguments
-    noise_std: float = 2.0
-    blur_px: float = 0.6
-    seed: int = 0
+    family: str = "tag36h11"
 
 
 def _send(f, obj) -> None:
@@ -65,12 +64,8 @@ def _low_priority() -> None:
 
 
 def _serve(inp, out) -> None:
-    from .render import render
-    from .tags import TagDetector, TagTracker, keypoints_from_frames
-
-    cfg: DetectConfig = _recv(inp)
-    det = TagTracker(TagDetector(**cfg.detector))  # the jobs are the frames of one stream
-    rng = np.random.default_rng(cfg.seed)
+    cfg: WorkerConfig = _recv(inp)
+    det = TagTracker(TagDetector(family=cfg.family))  # the jobs are the frames of one stream
     _send(out, ("ready", None))
     while True:
         try:
@@ -79,27 +74,12 @@ def _serve(inp, out) -> None:
             return
         if job is None:
             return
-        kind, t_us, base_T_ee, payload = job
+        t_us, base_T_ee, frame = job
         try:
-            if kind == "render":
-                cam_T_base = np.linalg.inv(base_T_ee @ cfg.ee_T_cam)
-                tags = [(i, size, cam_T_base @ T) for i, size, T in payload]
-                img = render(tags, cfg.intr, blur_px=cfg.blur_px, noise_std=cfg.noise_std, rng=rng)
-            else:
-                img = payload
-            kps = keypoints_from_frames(
-                [(img, t_us, base_T_ee)],
-                cfg.intr,
-                det,
-                None,
-                cfg.sizes,
-                None,
-                cfg.names,
-                cfg.ee_T_cam,
-                cfg.offsets,
-                require=False,
-            )
-            _send(out, ("ok", [(k.tag_id, k.position, k.orientation_xyzw) for k in kps]))
+            img = frame.image()
+            kps = keypoints_from_frames([(img, t_us, base_T_ee)], cfg.intr, det, cfg.detect, cfg.ee_T_cam, require=False)
+            found = [(k.tag_id, k.position, k.orientation_xyzw) for k in kps]
+            _send(out, ("ok", (found, LIBRARY_NOISE.count)))
         except Exception as e:  # noqa: BLE001 - sent back and raised in the parent
             _send(out, ("error", f"{type(e).__name__}: {e}"))
 
@@ -109,9 +89,7 @@ class DetectionProcess:
     one at a time: call from one thread. A plain subprocess rather than multiprocessing,
     whose spawn re-imports the parent's main module (a script, a test runner)."""
 
-    def __init__(self, cfg: DetectConfig, timeout: float = 60.0) -> None:
-        from .tags import PerceptionError
-
+    def __init__(self, cfg: WorkerConfig, timeout: float = 60.0) -> None:
         pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env = dict(os.environ)
         env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -126,16 +104,13 @@ class DetectionProcess:
         )
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._in, self._out = self.proc.stdin, self.proc.stdout
+        self._noise = 0
         _send(self._in, cfg)
         status, _ = self._reply(timeout)
         if status != "ready":
             raise PerceptionError("the detection process did not start")
 
     def _reply(self, timeout: float):
-        import select
-
-        from .tags import PerceptionError
-
         r, _, _ = select.select([self._out], [], [], timeout)
         if not r:
             raise PerceptionError(f"the detection process gave no answer within {timeout:.0f} s")
@@ -144,15 +119,16 @@ class DetectionProcess:
         except EOFError:
             raise PerceptionError(f"the detection process ended (exit code {self.proc.poll()})") from None
 
-    def detect(self, kind: str, t_us: float, base_T_ee: np.ndarray | None, payload, timeout: float = 10.0):
+    def detect(self, t_us: float, base_T_ee: np.ndarray | None, frame: Frame, timeout: float = 10.0):
         """[(tag_id, position, orientation_xyzw)] for one frame."""
-        from .tags import PerceptionError
-
-        _send(self._in, (kind, t_us, base_T_ee, payload))
+        _send(self._in, (t_us, base_T_ee, frame))
         status, value = self._reply(timeout)
         if status != "ok":
             raise PerceptionError(f"tag detection failed: {value}")
-        return value
+        found, noise = value
+        LIBRARY_NOISE.count += noise - self._noise  # the child's count, shown with the parent's
+        self._noise = noise
+        return found
 
     def close(self) -> None:
         try:

@@ -1,16 +1,22 @@
 """One interface for the arm: connect / configure / read / stream / stop / disconnect.
 
-Safety defaults live here, not in callers: targets are clipped to the workspace and to a
-step limit (what was actually sent is returned), the approach to a start pose is slow
-and smooth, and disconnecting stops the arm.
+Safety defaults live here, not in callers nor in each arm: the public `send_target` and
+`move_to` clip every target to the workspace (and a streamed one to a step limit) before
+an implementation's private `_send_target` / `_move_to` sees it, as python-can's
+`BusABC.recv` wraps `_recv_internal`; what was actually sent is returned. The approach to
+a start pose is slow and smooth, and disconnecting stops the arm.
 """
 
 from __future__ import annotations
 
+import math
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..geometry import slerp_at
 
 
 class RobotError(RuntimeError):
@@ -42,6 +48,8 @@ class SafetyLimits:
 
 class Robot(ABC):
     name = "robot"
+    limits: SafetyLimits
+    last_sent: np.ndarray | None = None
 
     @abstractmethod
     def connect(self) -> None: ...
@@ -63,18 +71,32 @@ class Robot(ABC):
     @abstractmethod
     def start_impedance(self, k_trans: float = 1000.0, k_rot: float = 35.0) -> None: ...
 
-    @abstractmethod
     def send_target(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
-        """Stream a Cartesian target (called at the executor's rate); returns what was sent."""
+        """Stream a Cartesian target (called at the executor's rate), clipped to the workspace
+        and to the step limit from the last target; returns what was sent."""
+        self._ensure_streaming()
+        p = self.limits.clip(np.asarray(pos, dtype=float), self.last_sent)
+        q = np.asarray(quat, dtype=float)
+        self._send_target(p, q / np.linalg.norm(q))
+        self.last_sent = p
+        return p
+
+    def _ensure_streaming(self) -> None:  # noqa: B027 - most arms stream in any mode
+        """Enter the mode that takes streamed targets, if the arm has one (before the clip,
+        which measures the step from where streaming starts)."""
+
+    @abstractmethod
+    def _send_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """The implementation's send of a target that is already clipped and normalised."""
 
     def move_to(self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float = 0.1, settle_m: float = 0.002) -> None:
-        """Slow, smooth motion to a pose (blocking): a minimum-jerk path streamed at 50 Hz
-        through the impedance controller, at most `speed_m_s` on average."""
-        import math
-        import time
+        """Slow, smooth motion to a pose (blocking), the pose clipped to the workspace."""
+        p = self.limits.clip(np.asarray(pos, dtype=float), None)
+        self._move_to(p, np.asarray(quat, dtype=float), speed_m_s, settle_m)
 
-        from ..transport.rotations import slerp_at
-
+    def _move_to(self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float, settle_m: float) -> None:
+        """A minimum-jerk path streamed at 50 Hz through the impedance controller (each step
+        through send_target), at most `speed_m_s` on average."""
         start = self.pose()
         p0, q0 = start.pos, start.quat
         p1, q1 = np.asarray(pos, dtype=float), np.asarray(quat, dtype=float)

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry import slerp_at
+from ..loop import helper_priority
 from .base import Pose, Robot, RobotError, SafetyLimits
 
 
@@ -72,7 +74,6 @@ class FR3Robot(Robot):
         self.robot: Any = None
         self.motion: Any = None
         self.mode = "idle"
-        self.last_sent: np.ndarray | None = None
         self.interp_dt = 1.0 / interp_hz
         self.period = period_s
         self._lock = threading.Lock()
@@ -186,13 +187,12 @@ class FR3Robot(Robot):
         self._thread = threading.Thread(target=self._interpolate, name="fr3-interp", daemon=True)
         self._thread.start()
 
-    def send_target(self, pos, quat) -> np.ndarray:
+    def _ensure_streaming(self) -> None:
         self._check()
         if self.mode != "impedance":
             self.start_impedance()
-        p = self.limits.clip(np.asarray(pos, dtype=float), self.last_sent)
-        q = np.asarray(quat, dtype=float)
-        q = q / np.linalg.norm(q)
+
+    def _send_target(self, p: np.ndarray, q: np.ndarray) -> None:
         with self._lock:
             assert self._seg is not None
             now = time.perf_counter()
@@ -200,12 +200,8 @@ class FR3Robot(Robot):
             if float(np.dot(cur_q, q)) < 0:
                 q = -q
             self._seg = (cur_p, cur_q, p, q, now)
-        self.last_sent = p
-        return p
 
     def _at(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        from ..transport.rotations import slerp_at
-
         assert self._seg is not None
         a_p, a_q, b_p, b_q, t0 = self._seg
         s = min(max((now - t0) / self.period, 0.0), 1.0)
@@ -214,8 +210,6 @@ class FR3Robot(Robot):
         return a_p + (b_p - a_p) * s, q, v
 
     def _interpolate(self) -> None:
-        from ..loop import helper_priority
-
         helper_priority()
         fr = _franky()
         nxt = time.perf_counter()
@@ -236,13 +230,12 @@ class FR3Robot(Robot):
         except Exception as e:  # noqa: BLE001 - surfaced to the caller on its next command
             self.error = _explain(e)
 
-    def move_to(self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float = 0.1, settle_m: float = 0.002) -> None:
+    def _move_to(self, p: np.ndarray, quat: np.ndarray, speed_m_s: float, settle_m: float) -> None:
         """A jerk-limited Cartesian motion (blocking) at a dynamics factor for about
         `speed_m_s`; the FR3's own limits are 3 m/s, so 0.1 m/s is a factor of 0.033."""
         self._check()
         self._end_motion()
         fr = _franky()
-        p = self.limits.clip(np.asarray(pos, dtype=float), None)
         factor = float(min(1.0, max(0.01, speed_m_s / 3.0)))
         try:
             m = fr.CartesianMotion(fr.Affine(p, np.asarray(quat, dtype=float)), fr.ReferenceType.Absolute, factor)

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry import matrix_to_quat
 from .base import Pose, Robot, RobotError, SafetyLimits
 
 
@@ -48,7 +49,6 @@ class PandaRobot(Robot):
         self.rate = rate_hz
         self.panda: Any = None
         self.ctrl: Any = None
-        self.last_sent: np.ndarray | None = None
 
     def connect(self) -> None:
         pp = _panda_py()
@@ -80,8 +80,6 @@ class PandaRobot(Robot):
     def pose(self) -> Pose:
         t = time.perf_counter_ns() / 1000.0
         T = np.asarray(self.panda.get_pose())
-        from ..transport.rotations import matrix_to_quat
-
         return Pose(t, T[:3, 3].copy(), matrix_to_quat(T[:3, :3][None])[0])
 
     def teaching(self, on: bool) -> None:
@@ -100,15 +98,14 @@ class PandaRobot(Robot):
         except Exception as e:
             raise _explain(e) from e
 
-    def send_target(self, pos, quat) -> np.ndarray:
-        p = self.limits.clip(np.asarray(pos, dtype=float), self.last_sent)
+    def _send_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        if self.ctrl is None:
+            raise RobotError("the Panda is not streaming: start_impedance() first")
         try:
             # the controller runs at 1 kHz inside libfranka and filters the set-point
-            self.ctrl.set_control(p, np.asarray(quat, dtype=float))
+            self.ctrl.set_control(pos, quat)
         except Exception as e:
             raise _explain(e) from e
-        self.last_sent = p
-        return p
 
     def stop(self) -> None:
         if self.panda is not None:

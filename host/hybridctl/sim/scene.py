@@ -1,4 +1,9 @@
-"""The simulated rig's world: tags on a table, a camera on the arm, a virtual demonstrator.
+"""The simulated world: tags on a table where the task's objects are, and static scenes.
+
+One model of what a camera can see: tags (`SceneTag`: id, size, pose). A `Scene` is the
+task's table with its objects, each carrying its tag; a `SceneSpec` is a static scene
+read from JSON (for `hybridctl detect --camera synthetic SCENE.json`) or drawn at random
+for the perception tests.
 
 Not modelled: contact mechanics (objects never move; a grasp is a tendon pull only),
 lighting beyond a gain, occlusion by the arm, lens distortion.
@@ -6,26 +11,102 @@ lighting beyond a gain, occlusion by the arm, lens distortion.
 
 from __future__ import annotations
 
-import math
-import threading
-import time
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..perception.render import Intrinsics, render
-from ..robot.base import Robot
+from ..geometry import Intrinsics, pose_from_json, pose_to_json, rot_z
+from ..perception.calibration import look_at
+from ..perception.camera import intrinsics_from_dict
+from ..perception.tags import PerceptionError
 from ..task import Task
-from ..transport.rotations import quat_to_matrix
 
-DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # tool z pointing down at the table (x, y, z, w)
 TABLE_Z = 0.0
 
+# the simulated rig's camera near the flange, looking along the tool axis; the TCP is
+# 0.28 m further out
+EE_T_CAM = np.eye(4)
+EE_T_CAM[:3, 3] = [0.06, 0.0, -0.20]
 
-def rot_z(deg: float) -> np.ndarray:
-    a = math.radians(deg)
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+@dataclass
+class SceneTag:
+    tag_id: int
+    size_m: float
+    T: np.ndarray  # pose in the scene's frame (base, or camera when there is no arm pose)
+
+
+@dataclass
+class SceneSpec:
+    """A static scene for the synthetic camera, as JSON:
+
+        {"tags": [{"tag_id": 3, "size_m": 0.05, "position_m": [...], "orientation_xyzw": [...]}],
+         "base_T_ee": {"position_m": [...], "orientation_xyzw": [...]},   # optional
+         "ee_T_cam": [[...4x4...]],                                        # optional
+         "intrinsics": {"fx": ..., "fy": ..., "cx": ..., "cy": ..., "width": 640, "height": 480},
+         "noise_std": 2.0, "blur_px": 0.6, "gain": 1.0, "seed": 0}
+
+    With base_T_ee, tag poses are in the robot base frame and the camera sits at
+    base_T_ee . ee_T_cam (default: the simulated rig's mount); without it, tag poses are
+    in the camera frame."""
+
+    tags: list[SceneTag]
+    base_T_ee: np.ndarray | None = None
+    ee_T_cam: np.ndarray | None = None
+    intr: Intrinsics = field(default_factory=Intrinsics)
+    noise_std: float = 2.0
+    blur_px: float = 0.6
+    gain: float = 1.0
+    seed: int = 0
+
+    @staticmethod
+    def load(path: str) -> SceneSpec:
+        try:
+            with open(path) as f:
+                d = json.load(f)
+        except (OSError, ValueError) as e:
+            raise PerceptionError(f"cannot read the scene {path}: {e}") from None
+        return SceneSpec.from_dict(d, path)
+
+    @staticmethod
+    def from_dict(d: dict, where: str = "scene") -> SceneSpec:
+        if not isinstance(d.get("tags"), list) or not d["tags"]:
+            raise PerceptionError(f"{where}: 'tags' must list the tags, each with tag_id, size_m, position_m")
+        tags = []
+        for i, t in enumerate(d["tags"]):
+            try:
+                tags.append(SceneTag(int(t["tag_id"]), float(t["size_m"]), pose_from_json(t)))
+            except (KeyError, TypeError, ValueError) as e:
+                raise PerceptionError(f"{where}: tags[{i}] needs tag_id, size_m and position_m ({e})") from None
+        base_T_ee = pose_from_json(d["base_T_ee"]) if d.get("base_T_ee") else None
+        ee_T_cam = np.asarray(d["ee_T_cam"], dtype=float) if d.get("ee_T_cam") is not None else None
+        return SceneSpec(
+            tags,
+            base_T_ee,
+            ee_T_cam,
+            intrinsics_from_dict(d.get("intrinsics") or {}, where) if d.get("intrinsics") else Intrinsics(),
+            float(d.get("noise_std", 2.0)),
+            float(d.get("blur_px", 0.6)),
+            float(d.get("gain", 1.0)),
+            int(d.get("seed", 0)),
+        )
+
+    def to_dict(self) -> dict:
+        pose = pose_to_json
+        d: dict = {
+            "tags": [{"tag_id": t.tag_id, "size_m": t.size_m, **pose(t.T)} for t in self.tags],
+            "intrinsics": {k: getattr(self.intr, k) for k in ("width", "height", "fx", "fy", "cx", "cy")},
+            "noise_std": self.noise_std,
+            "blur_px": self.blur_px,
+            "gain": self.gain,
+            "seed": self.seed,
+        }
+        if self.base_T_ee is not None:
+            d["base_T_ee"] = pose(self.base_T_ee)
+        if self.ee_T_cam is not None:
+            d["ee_T_cam"] = self.ee_T_cam.tolist()
+        return d
 
 
 @dataclass
@@ -42,6 +123,9 @@ class Scene:
         T[:3, :3] = rot_z(yaw) @ np.diag([1.0, -1.0, -1.0])
         T[:3, 3] = [x, y, TABLE_Z]
         return T
+
+    def tags(self) -> list[SceneTag]:
+        return [SceneTag(i, self.sizes[i], self.tag_pose(i)) for i in self.objects]
 
     def position(self, tag_id: int) -> np.ndarray:
         return self.tag_pose(tag_id)[:3, 3]
@@ -75,148 +159,51 @@ def random_scene(task: Task, rng: np.random.Generator) -> Scene:
     raise RuntimeError("could not place the objects apart: lower [sim] min_separation_m or widen the box")
 
 
-def pose_matrix(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = quat_to_matrix(np.asarray(quat)[None])[0]
-    T[:3, 3] = pos
-    return T
+def random_table_scene(
+    rng: np.random.Generator,
+    sizes: dict[int, float],
+    distance_m: tuple[float, float] = (0.3, 0.6),
+    tilt_deg: float = 25.0,
+    noise_std: float = 2.0,
+    blur_px: float = 0.6,
+) -> SceneSpec:
+    """Tags lying on a table (z = 0, spread without overlap over what the camera sees) and
+    a camera at 0.3-0.6 m looking down at them, tilted by up to `tilt_deg`: the scenes of
+    the platform, in the camera frame (no arm pose)."""
+    d = rng.uniform(*distance_m)
+    tilt = np.radians(rng.uniform(0, tilt_deg))
+    az = rng.uniform(0, 2 * np.pi)
+    centre = np.array([0.0, 0.0, 0.0])
+    cam = centre + d * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+    base_T_cam = look_at(cam, centre, rng.uniform(-180, 180))
+    cam_T_base = np.linalg.inv(base_T_cam)
+    intr = Intrinsics()
+    half = 0.35 * d * intr.width / intr.fx  # the table half-width in view, with a margin
+    placed: list[tuple[np.ndarray, float]] = []
+    tags = []
+    K = intr.K
 
+    def in_view(p: np.ndarray, size: float) -> bool:
+        # the tag with its white margin, whatever its yaw, well inside the image
+        r = 0.75 * size
+        pts = p + np.array([[r, r, 0], [-r, r, 0], [r, -r, 0], [-r, -r, 0]])
+        c = pts @ cam_T_base[:3, :3].T + cam_T_base[:3, 3]
+        uv = c[:, :2] / c[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        return bool(np.all(uv >= 15) and np.all(uv[:, 0] <= intr.width - 15) and np.all(uv[:, 1] <= intr.height - 15))
 
-# the camera near the flange, looking along the tool axis; the TCP is 0.28 m further out
-EE_T_CAM = np.eye(4)
-EE_T_CAM[:3, 3] = [0.06, 0.0, -0.20]
-
-
-class SyntheticCamera:
-    """Renders the scene from the arm's current pose (a D405-like pinhole, 640x480)."""
-
-    name = "synthetic"
-
-    def __init__(
-        self,
-        robot: Robot,
-        scene: Scene,
-        intr: Intrinsics | None = None,
-        ee_T_cam: np.ndarray = EE_T_CAM,
-        noise_std: float = 2.0,
-        blur_px: float = 0.6,
-        seed: int = 0,
-    ) -> None:
-        self.robot = robot
-        self.scene = scene
-        self.intr = intr or Intrinsics()
-        self.ee_T_cam = ee_T_cam
-        self.noise_std = noise_std
-        self.blur_px = blur_px
-        self.rng = np.random.default_rng(seed)
-        self.seed = seed
-        self.serial = "synthetic-0001"
-
-    def render_job(self) -> tuple[float, np.ndarray, list[tuple[int, float, np.ndarray]]]:
-        """What a detection process needs to render the frame grab() would: the time, the
-        arm pose at that time, and the tags (id, size, base_T_tag)."""
-        p = self.robot.pose()
-        tags = [(i, self.scene.sizes[i], self.scene.tag_pose(i)) for i in self.scene.objects]
-        return p.t_us, pose_matrix(p.pos, p.quat), tags
-
-    def grab(self) -> tuple[np.ndarray, float, np.ndarray]:
-        """(image, host time in us, base_T_ee at that time)."""
-        p = self.robot.pose()
-        base_T_ee = pose_matrix(p.pos, p.quat)
-        cam_T_base = np.linalg.inv(base_T_ee @ self.ee_T_cam)
-        tags = [(i, self.scene.sizes[i], cam_T_base @ self.scene.tag_pose(i)) for i in self.scene.objects]
-        img = render(tags, self.intr, blur_px=self.blur_px, noise_std=self.noise_std, rng=self.rng)
-        return img, p.t_us, base_T_ee
-
-
-@dataclass
-class DemoLog:
-    contacts: list[tuple[float, int, np.ndarray]] = field(default_factory=list)  # (host us, step, hand pos)
-    done: threading.Event = field(default_factory=threading.Event)
-    error: BaseException | None = None
-
-
-def _sleep_until(t: float) -> None:
-    while (left := t - time.perf_counter()) > 0:
-        time.sleep(left)
-
-
-class VirtualDemonstrator:
-    """Moves the arm by hand (the sim robot's `hand_path`) and presses the board's buttons
-    through the emulator's control channel, following the task's [[sim.steps]]."""
-
-    def __init__(self, task: Task, scene: Scene, robot, press, release) -> None:
-        self.task = task
-        self.scene = scene
-        self.robot = robot
-        self.press = press
-        self.release = release
-        self.log = DemoLog()
-        self._thread: threading.Thread | None = None
-
-    def target(self, step) -> tuple[np.ndarray, np.ndarray]:
-        if step.at is None:
-            return step.offset.copy(), DOWN
-        tid = self.task.tag_by_name(step.at).tag_id
-        x, y, yaw = self.scene.objects[tid]
-        # offsets are in the object's own (yawed) frame
-        off = rot_z(yaw) @ step.offset
-        return np.array([x, y, TABLE_Z]) + off, DOWN
-
-    def start(self) -> VirtualDemonstrator:
-        self._thread = threading.Thread(target=self._run, name="demonstrator", daemon=True)
-        self._thread.start()
-        return self
-
-    def _move(self, p0: np.ndarray, p1: np.ndarray, speed: float) -> float:
-        """Move the hand from p0 to p1 on a minimum-jerk profile; returns the end time.
-
-        The hand is handed to the robot as a function of time, evaluated in its control
-        cycles: a person's hand keeps moving while this thread waits for the CPU, and
-        a catch-up burst of positions would be a jolt no person makes."""
-        dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
-        t0 = time.perf_counter()
-
-        def path(t: float) -> tuple[np.ndarray, np.ndarray]:
-            s = min(max((t - t0) / dur, 0.0), 1.0)
-            s = 10 * s**3 - 15 * s**4 + 6 * s**5
-            return p0 + (p1 - p0) * s, DOWN
-
-        self.robot.hand_path = path
-        _sleep_until(t0 + dur)
-        return t0 + dur
-
-    def _run(self) -> None:
-        from ..loop import helper_priority
-
-        helper_priority()  # the person's hand: not to be starved by the detection process
-        try:
-            held: list[int] = []
-            p = self.robot.pose().pos
-            for i, st in enumerate(self.task.sim_steps):
-                goal, _ = self.target(st)
-                for b in held:
-                    if b not in st.buttons:
-                        self.release(b)
-                for b in st.buttons:
-                    if b not in held:
-                        self.press(b)
-                held = list(st.buttons)
-                t_end = self._move(p, goal, st.speed)
-                p = goal
-                if st.contact:
-                    # the arm lags the hand by ~30 ms: it is there 50 ms after the hand
-                    self.log.contacts.append(((t_end + 0.05) * 1e6, i, goal.copy()))
-                    _sleep_until(t_end + 0.05)
-                if st.hold_s:
-                    time.sleep(st.hold_s)
-                    for b in held:
-                        self.release(b)
-                    held = []
-            for b in held:
-                self.release(b)
-            time.sleep(0.3)
-        except BaseException as e:  # surfaced by the teach session
-            self.log.error = e
-        finally:
-            self.log.done.set()
+    for tid, size in sizes.items():
+        for _ in range(2000):
+            p = np.array([*rng.uniform(-half, half, 2), 0.0])
+            if in_view(p, size) and all(np.linalg.norm(p[:2] - q[:2]) > 0.75 * (size + s) + 0.01 for q, s in placed):
+                break
+        else:
+            raise ValueError("could not place the tags apart: fewer or smaller tags")
+        placed.append((p, size))
+        yaw = rng.uniform(-np.pi, np.pi)
+        T = np.eye(4)
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        # on the table, z into it (away from a camera above), turned about the vertical
+        T[:3, :3] = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+        T[:3, 3] = p
+        tags.append(SceneTag(int(tid), float(size), cam_T_base @ T))
+    return SceneSpec(tags, None, None, intr, noise_std, blur_px, 1.0, int(rng.integers(1 << 30)))

@@ -18,8 +18,8 @@ from typing import Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..geometry import det3, matrix_to_quat, polar_quat, quat_continuous, quat_mul, quat_to_matrix, resample_at, resample_index
 from . import gp
-from .rotations import det3, matrix_to_quat, polar_quat, quat_continuous, quat_mul, quat_to_matrix, resample_at, resample_index
 
 LinearMode = Literal["auto", "rotation", "yaw", "translation"]
 

@@ -25,7 +25,8 @@ TICKS_PER_TURN = 4096  # Dynamixel MX/X series (e-manual: Present Position, 0.08
 DEFAULT_PULLEY_RADIUS_M = 0.01
 
 
-def _kp(obj: Any, where: str) -> Keypoint:
+def keypoint_from_json(obj: Any, where: str) -> Keypoint:
+    """One keypoint of a JSON file: {"tag_id", "position_m", "orientation_xyzw"?, "name"?, ...}."""
     if not isinstance(obj, dict) or "tag_id" not in obj or "position_m" not in obj:
         raise TransportError(f"{where}: a keypoint needs 'tag_id' and 'position_m', got {str(obj)[:80]}")
     pos = np.asarray(obj["position_m"], dtype=float)
@@ -64,13 +65,14 @@ def load_keypoints(path: str, trial: str | None = None, source: bool = False) ->
             data = trials[trial]
     if not isinstance(data, list):
         raise TransportError(f"{path}: expected a JSON list of keypoints")
-    return [_kp(o, path) for o in data]
+    return [keypoint_from_json(o, path) for o in data]
 
 
 def load_demo(
     path: str, source: list[Keypoint] | None = None, rate: float | None = None, pulley_radius_m: float = DEFAULT_PULLEY_RADIUS_M
 ) -> Demo:
-    """A demonstration from .mcap, .csv or seed .npz; `source` keypoints override the file's."""
+    """A demonstration from a CSV or a seed .npz; `source` keypoints override the file's.
+    (hybridctl.demos.load_demo also reads teach recordings, .mcap.)"""
     ext = os.path.splitext(path)[1].lower()
     name = (
         os.path.basename(os.path.dirname(os.path.abspath(path))) if ext == ".npz" else os.path.splitext(os.path.basename(path))[0]
@@ -110,20 +112,24 @@ def load_demo(
         if a.ndim != 2 or a.shape[0] < 2:
             raise TransportError(f"{path}: needs at least two samples")
         return Demo(a[:, 0] - a[0, 0], a[:, 1:4], a[:, 4:8], a[:, 8:10], source or [], name, {"format": "csv"})
-    if ext == ".mcap":
-        from ..recording import read_demo
-
-        return read_demo(path, source)
     raise TransportError(f"{path}: unknown demonstration format {ext!r}; use .mcap (hybridctl teach), .csv or a seed .npz")
 
 
-def write_csv(path: str, res: Result) -> None:
-    a = np.column_stack([res.t, res.pos, res.quat, res.tendon, res.sigma])
+def write_trajectory_csv(path: str, t, pos, quat, tendon, sigma=None) -> int:
+    """A trajectory as CSV (t,x,y,z,qx,qy,qz,qw,l1,l2[,sigma_m]), every float exact; returns the rows."""
+    cols = [t, pos, quat, tendon] + ([sigma] if sigma is not None else [])
+    a = np.column_stack(cols)
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(OUT_COLUMNS)
+        w.writerow(OUT_COLUMNS if sigma is not None else CSV_COLUMNS)
         for row in a:
             w.writerow([repr(float(v)) for v in row])
+    return len(a)
+
+
+def write_csv(path: str, res: Result) -> None:
+    """A transported trajectory, with the GP's uncertainty per sample."""
+    write_trajectory_csv(path, res.t, res.pos, res.quat, res.tendon, res.sigma)
 
 
 def keypoints_to_json(kps: list[Keypoint]) -> list[dict]:

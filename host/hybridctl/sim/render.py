@@ -10,29 +10,11 @@ y down in the tag's own image, z into the tag, away from a camera that sees it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
 
-
-@dataclass
-class Intrinsics:
-    width: int = 640
-    height: int = 480
-    fx: float = 430.0  # a D405's colour stream at 640x480 is about this
-    fy: float = 430.0
-    cx: float = 320.0
-    cy: float = 240.0
-    dist: list[float] = field(default_factory=lambda: [0.0] * 5)
-
-    @property
-    def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
-
-    def params(self) -> tuple[float, float, float, float]:
-        return (self.fx, self.fy, self.cx, self.cy)
-
+from ..geometry import Intrinsics
 
 ARUCO_FAMILIES = {"tag36h11": "DICT_APRILTAG_36h11", "tag25h9": "DICT_APRILTAG_25h9", "tag16h5": "DICT_APRILTAG_16h5"}
 

@@ -25,8 +25,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..transport.rotations import slerp_at
-from .base import Pose, Robot, RobotError, SafetyLimits
+from ..geometry import slerp_at
+from ..loop import helper_priority
+from ..robot.base import Pose, Robot, RobotError, SafetyLimits
 
 HOME = (np.array([0.40, 0.0, 0.45]), np.array([1.0, 0.0, 0.0, 0.0]))  # tool pointing down
 
@@ -64,7 +65,6 @@ class SimPanda(Robot):
         self._thread: threading.Thread | None = None
         self.limits = limits or SafetyLimits(np.array([0.1, -0.7, -0.1]), np.array([0.85, 0.7, 0.9]))
         self.error: RobotError | None = None
-        self.last_sent: np.ndarray | None = None
         self.tcp = np.array([0.0, 0.0, 0.28])
         self.load = 0.87
 
@@ -116,21 +116,18 @@ class SimPanda(Robot):
         self._seg = (self.pos.copy(), self.quat.copy(), self.pos.copy(), self.quat.copy(), t, 1e-3)
         self.last_sent = self.pos.copy()
 
-    def send_target(self, pos, quat) -> np.ndarray:
+    def _ensure_streaming(self) -> None:
         self._check()
         if self.mode != "impedance":
             self.start_impedance(self.k, self.k_rot)
-        p = self.limits.clip(np.asarray(pos, dtype=float), self.last_sent)
-        q = np.asarray(quat, dtype=float)
-        q = q / np.linalg.norm(q)
+
+    def _send_target(self, p: np.ndarray, q: np.ndarray) -> None:
         with self._lock:
             now = time.perf_counter()
             cur_p, cur_q = self._interp(now)
             if float(np.dot(cur_q, q)) < 0:
                 q = -q
             self._seg = (cur_p, cur_q, p, q, now, 0.02)
-        self.last_sent = p
-        return p
 
     def stop(self) -> None:
         with self._lock:
@@ -176,8 +173,6 @@ class SimPanda(Robot):
             self.vel = np.zeros(3)
 
     def _run(self) -> None:
-        from ..loop import helper_priority
-
         helper_priority()  # it stands for the robot's own controller, another machine
         t_sim = time.perf_counter()  # the end of the last simulated cycle
         while not self._stop.is_set():

@@ -1,8 +1,15 @@
-"""Batched rotation helpers. Quaternions are (x, y, z, w), as ROS and panda-py use."""
+"""Geometry shared by transport, perception, the arm drivers and the simulation: batched
+rotations, poses as 4x4 matrices, interpolation. Quaternions are (x, y, z, w), as ROS and
+panda-py use."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
+
 import numpy as np
+
+DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # the tool's z axis pointing down at the table (x, y, z, w)
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -70,20 +77,6 @@ def det3(F: np.ndarray) -> np.ndarray:
         - F[..., 0, 1] * (F[..., 1, 0] * F[..., 2, 2] - F[..., 1, 2] * F[..., 2, 0])
         + F[..., 0, 2] * (F[..., 1, 0] * F[..., 2, 1] - F[..., 1, 1] * F[..., 2, 0])
     )
-
-
-def _cofactor(F: np.ndarray) -> np.ndarray:
-    C = np.empty_like(F)
-    C[..., 0, 0] = F[..., 1, 1] * F[..., 2, 2] - F[..., 1, 2] * F[..., 2, 1]
-    C[..., 0, 1] = F[..., 1, 2] * F[..., 2, 0] - F[..., 1, 0] * F[..., 2, 2]
-    C[..., 0, 2] = F[..., 1, 0] * F[..., 2, 1] - F[..., 1, 1] * F[..., 2, 0]
-    C[..., 1, 0] = F[..., 0, 2] * F[..., 2, 1] - F[..., 0, 1] * F[..., 2, 2]
-    C[..., 1, 1] = F[..., 0, 0] * F[..., 2, 2] - F[..., 0, 2] * F[..., 2, 0]
-    C[..., 1, 2] = F[..., 0, 1] * F[..., 2, 0] - F[..., 0, 0] * F[..., 2, 1]
-    C[..., 2, 0] = F[..., 0, 1] * F[..., 1, 2] - F[..., 0, 2] * F[..., 1, 1]
-    C[..., 2, 1] = F[..., 0, 2] * F[..., 1, 0] - F[..., 0, 0] * F[..., 1, 2]
-    C[..., 2, 2] = F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0]
-    return C
 
 
 def polar_rotation(F: np.ndarray, max_iter: int = 30) -> np.ndarray:
@@ -187,11 +180,6 @@ def resample_index(t: np.ndarray, t_new: np.ndarray) -> tuple[np.ndarray, np.nda
     return i, u
 
 
-def lerp(a: np.ndarray, i: np.ndarray, u: np.ndarray) -> np.ndarray:
-    uu = u.reshape((-1,) + (1,) * (a.ndim - 1))
-    return a[i] * (1.0 - uu) + a[i + 1] * uu
-
-
 def slerp(t: np.ndarray, q: np.ndarray, t_new: np.ndarray) -> np.ndarray:
     """Spherical interpolation of quaternions q at times t onto t_new."""
     return slerp_at(q, *resample_index(t, t_new))
@@ -231,3 +219,63 @@ def resample_at(lin: np.ndarray, q: np.ndarray, i: np.ndarray, u: np.ndarray) ->
     wb = np.where(lin_w, u, np.sin(u * th) * iv)
     out = g[:, k : k + 4] * wa[:, None] + g[:, k + 4 : k + 8] * wb[:, None]
     return out_lin, out / np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
+
+
+def pose_matrix(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """A 4x4 pose from a position and a quaternion (x, y, z, w)."""
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(np.asarray(quat)[None])[0]
+    T[:3, 3] = pos
+    return T
+
+
+def rot_z(deg: float) -> np.ndarray:
+    """The rotation by `deg` degrees about z."""
+    a = math.radians(deg)
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def pose_from_json(d: dict | list) -> np.ndarray:
+    """A 4x4 pose from {"position_m": [x, y, z], "orientation_xyzw"?: [x, y, z, w]} or a 4x4 list."""
+    if isinstance(d, list):
+        T = np.asarray(d, dtype=float)
+        if T.shape != (4, 4):
+            raise ValueError("a pose as a matrix must be 4x4")
+        return T
+    T = np.eye(4)
+    p = np.asarray(d["position_m"], dtype=float)
+    if p.shape != (3,):
+        raise ValueError("position_m must be three numbers")
+    T[:3, 3] = p
+    if d.get("orientation_xyzw") is not None:
+        q = np.asarray(d["orientation_xyzw"], dtype=float)
+        if q.shape != (4,) or abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
+            raise ValueError("orientation_xyzw must be a unit quaternion (x, y, z, w)")
+        T[:3, :3] = quat_to_matrix(q[None])[0]
+    return T
+
+
+def pose_to_json(T: np.ndarray) -> dict:
+    return {"position_m": T[:3, 3].tolist(), "orientation_xyzw": matrix_to_quat(T[:3, :3][None])[0].tolist()}
+
+
+@dataclass
+class Intrinsics:
+    """A pinhole camera in pixels (OpenCV's and pyrealsense2's convention: pixel centres at
+    integer coordinates) with Brown-Conrady distortion coefficients."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 430.0  # a D405's colour stream at 640x480 is about this
+    fy: float = 430.0
+    cx: float = 320.0
+    cy: float = 240.0
+    dist: list[float] = field(default_factory=lambda: [0.0] * 5)
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    def params(self) -> tuple[float, float, float, float]:
+        return (self.fx, self.fy, self.cx, self.cy)

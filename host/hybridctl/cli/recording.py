@@ -1,0 +1,32 @@
+"""A recording afterwards: `plot` and `export`."""
+
+from __future__ import annotations
+
+import click
+
+from .errors import session_errors
+
+
+@click.command("plot")
+@click.argument("recording", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="PNG (default: next to the recording)")
+@session_errors
+def plot_cmd(recording: str, output: str | None) -> None:
+    """3-D path, top view with tag detections, tendon traces."""
+    from ..plot import plot_recording
+
+    out = output or recording.rsplit(".", 1)[0] + ".png"
+    plot_recording(recording, out)
+    click.echo(f"wrote {out}")
+
+
+@click.command("export")
+@click.argument("recording", type=click.Path(exists=True, dir_okay=False))
+@click.option("--csv", "csv_path", required=True, type=click.Path(dir_okay=False))
+@session_errors
+def export_cmd(recording: str, csv_path: str) -> None:
+    """A recording's demonstration as CSV (t,x,y,z,qx,qy,qz,qw,l1,l2)."""
+    from ..demos import export_csv
+
+    n = export_csv(recording, csv_path)
+    click.echo(f"wrote {csv_path}: {n} samples")

@@ -1,0 +1,179 @@
+"""Teach and run on a rig (hardware or --sim), and the demo on the simulated rig."""
+
+from __future__ import annotations
+
+import click
+
+from .errors import session_errors
+
+
+def _rig_options(fn):
+    for opt in reversed(
+        [
+            click.option(
+                "--task", "task_name", required=True, help="task TOML, or an example: stack, pull, dynamic_grasp, narrow"
+            ),
+            click.option("--sim", is_flag=True, help="the simulated rig: emulated board, simulated Panda, synthetic camera"),
+            click.option(
+                "--runtime",
+                type=click.Choice(["cpython", "micropython"]),
+                default="micropython",
+                show_default=True,
+                help="with --sim: the interpreter that runs the firmware",
+            ),
+            click.option("--board", "board_port", help="the board's serial port (hardware)"),
+            click.option("--robot", "robot_host", help="the arm (hardware): a Panda's ADDRESS, or fr3:ADDRESS for an FR3"),
+            click.option("--camera", default="realsense", show_default=True, help="realsense, or playback:FILE (hardware)"),
+            click.option("--calibration", default="hand_eye.json", show_default=True, help="ee_T_cam from `hybridctl calibrate`"),
+            click.option("--seed", type=int, default=1, show_default=True, help="with --sim: the random scene"),
+        ]
+    ):
+        fn = opt(fn)
+    return fn
+
+
+def _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, scene="demo"):
+    from ..devices import open_rig
+    from ..task import load
+
+    task = load(task_name)
+    return task, open_rig(task, sim, runtime, board_port, robot_host, camera, calibration, seed, scene)
+
+
+@click.command("teach")
+@_rig_options
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="the recording to write (.mcap)")
+@click.option("--max-s", type=float, default=300.0, show_default=True, help="stop after this long at the latest")
+@click.option("--yes", is_flag=True, help="keep the recording without asking")
+@session_errors
+def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, output, max_s, yes) -> None:
+    """Record one demonstration: source keypoints, then poses, tendons and tags at 50 Hz.
+
+    On hardware: move the arm by hand, pull the tendons with the buttons; stop with Enter
+    or by holding buttons 1 and 3 together for a second. With --sim a virtual
+    demonstrator plays the task's [sim] steps."""
+    import os
+    import sys
+    import threading
+
+    from ..teach import teach
+
+    task, rig = _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed)
+    stop = threading.Event()
+    with rig:
+        dem = rig.demonstrator()
+        if not sim and sys.stdin.isatty():
+
+            def wait_enter() -> None:
+                sys.stdin.readline()
+                stop.set()
+
+            threading.Thread(target=wait_enter, daemon=True).start()
+            click.echo("teaching: move the arm; Enter (or buttons 1+3 held) to stop", err=True)
+        try:
+            res = teach(rig, output, dem, max_s=max_s, status=lambda s: click.echo("\r" + s, nl=False, err=True), stop=stop)
+        except KeyboardInterrupt:
+            click.echo(f"\ninterrupted: the recording {output} was finalised and is readable", err=True)
+            raise SystemExit(130) from None
+    click.echo("", err=True)
+    click.echo(
+        f"recorded {res.samples} samples ({res.duration_s:.1f} s), {res.camera_frames} camera frames; source keypoints "
+        + ", ".join(f"{k.tag_id}" for k in res.source)
+    )
+    click.echo(res.loop.line())
+    if not yes and sys.stdin.isatty() and not click.confirm(f"keep {output}?", default=True):
+        os.remove(output)
+        click.echo("discarded")
+        return
+    click.echo(f"wrote {output}")
+
+
+@click.command("run")
+@_rig_options
+@click.option(
+    "--demo",
+    "demo_paths",
+    multiple=True,
+    required=True,
+    type=click.Path(exists=True, dir_okay=False),
+    help="demonstration(s); the one needing the least re-targeting is used",
+)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="record the run (.mcap)")
+@click.option("--speed", type=float, help="speed factor (default: the task's)")
+@click.option(
+    "--scene",
+    type=click.Choice(["random", "demo"]),
+    default="random",
+    show_default=True,
+    help="with --sim: where the objects are",
+)
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="write the transport's plot before running")
+@click.option("--yes", is_flag=True, help="run without asking for confirmation")
+@session_errors
+def run_cmd(
+    task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, demo_paths, output, speed, scene, plot_path, yes
+) -> None:
+    """Repeat a taught skill in the scene in front of the robot."""
+    import sys
+
+    from ..demos import load_demo
+    from ..run import RunRefused, run
+
+    demos = [load_demo(p) for p in demo_paths]
+    task, rig = _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, scene)
+
+    def confirm(res, rep) -> bool:
+        if plot_path:
+            from ..transport.plot import plot_transport
+
+            plot_transport(demos[0], res, plot_path)
+            click.echo(f"plot: {plot_path}", err=True)
+        click.echo(
+            f"transported {len(res.t)} samples ({res.t[-1]:.1f} s), det J >= {res.det_min:.3f}; preflight passed", err=True
+        )
+        if yes or not sys.stdin.isatty():
+            return True
+        return click.confirm("execute?", default=False)
+
+    with rig:
+        try:
+            r = run(rig, demos, output, speed, confirm, status=lambda s: click.echo("\r" + s, nl=False, err=True))
+        except RunRefused as e:
+            raise click.ClickException(str(e)) from None
+        except KeyboardInterrupt:
+            click.echo(
+                "\ninterrupted: the arm holds, the tendons are in HOLD" + (f"; {output} was finalised" if output else ""),
+                err=True,
+            )
+            raise SystemExit(130) from None
+    click.echo("", err=True)
+    if r.aborted:
+        raise click.ClickException(f"run not executed: {r.aborted}")
+    click.echo("targets: " + ", ".join(f"{k.tag_id} at {k.position.round(3).tolist()}" for k in r.targets))
+    click.echo(f"time to first motion command {r.t_first_motion_s:.2f} s (transport {r.t_transport_ms:.1f} ms)")
+    if r.loop is not None:
+        click.echo(r.loop.line())
+    click.echo(
+        f"tracking error p50 {r.tracking_mm['p50']:.1f} / p95 {r.tracking_mm['p95']:.1f} / max {r.tracking_mm['max']:.1f} mm"
+    )
+    click.echo("events: " + ("; ".join(r.events) if r.events else "none"))
+    if output:
+        click.echo(f"wrote {output}")
+
+
+@click.command("demo")
+@click.option("--task", "task_name", default="stack", show_default=True)
+@click.option("--runs", type=int, default=5, show_default=True)
+@click.option("--out", "out_dir", default="demo-out", show_default=True, type=click.Path(file_okay=False))
+@click.option("--seed", type=int, default=1, show_default=True)
+@click.option("--runtime", type=click.Choice(["cpython", "micropython"]), default="micropython", show_default=True)
+@session_errors
+def demo_cmd(task_name, runs, out_dir, seed, runtime) -> None:
+    """Teach a skill on the simulated rig, run it in new random scenes, print the results."""
+    from ..demo import demo
+    from ..task import load
+
+    task = load(task_name)
+    ok, _rows = demo(task, out_dir, runs, seed, runtime, echo=click.echo)
+    if not ok:
+        raise SystemExit(1)

@@ -1,0 +1,106 @@
+"""The virtual demonstrator: a person's hand moving the simulated arm in teaching mode and
+pressing the board's buttons, following the task's [[sim.steps]]."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import DOWN, rot_z
+from ..loop import helper_priority
+from ..task import Task
+from .scene import TABLE_Z, Scene
+
+
+@dataclass
+class DemoLog:
+    contacts: list[tuple[float, int, np.ndarray]] = field(default_factory=list)  # (host us, step, hand pos)
+    done: threading.Event = field(default_factory=threading.Event)
+    error: BaseException | None = None
+
+
+def _sleep_until(t: float) -> None:
+    while (left := t - time.perf_counter()) > 0:
+        time.sleep(left)
+
+
+class VirtualDemonstrator:
+    """Moves the arm by hand (the sim robot's `hand_path`) and presses the board's buttons
+    through the emulator's control channel, following the task's [[sim.steps]]."""
+
+    def __init__(self, task: Task, scene: Scene, robot, press, release) -> None:
+        self.task = task
+        self.scene = scene
+        self.robot = robot
+        self.press = press
+        self.release = release
+        self.log = DemoLog()
+        self._thread: threading.Thread | None = None
+
+    def target(self, step) -> tuple[np.ndarray, np.ndarray]:
+        if step.at is None:
+            return step.offset.copy(), DOWN
+        tid = self.task.tag_by_name(step.at).tag_id
+        x, y, yaw = self.scene.objects[tid]
+        # offsets are in the object's own (yawed) frame
+        off = rot_z(yaw) @ step.offset
+        return np.array([x, y, TABLE_Z]) + off, DOWN
+
+    def start(self) -> VirtualDemonstrator:
+        self._thread = threading.Thread(target=self._run, name="demonstrator", daemon=True)
+        self._thread.start()
+        return self
+
+    def _move(self, p0: np.ndarray, p1: np.ndarray, speed: float) -> float:
+        """Move the hand from p0 to p1 on a minimum-jerk profile; returns the end time.
+
+        The hand is handed to the robot as a function of time, evaluated in its control
+        cycles: a person's hand keeps moving while this thread waits for the CPU, and
+        a catch-up burst of positions would be a jolt no person makes."""
+        dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
+        t0 = time.perf_counter()
+
+        def path(t: float) -> tuple[np.ndarray, np.ndarray]:
+            s = min(max((t - t0) / dur, 0.0), 1.0)
+            s = 10 * s**3 - 15 * s**4 + 6 * s**5
+            return p0 + (p1 - p0) * s, DOWN
+
+        self.robot.hand_path = path
+        _sleep_until(t0 + dur)
+        return t0 + dur
+
+    def _run(self) -> None:
+        helper_priority()  # the person's hand: not to be starved by the detection process
+        try:
+            held: list[int] = []
+            p = self.robot.pose().pos
+            for i, st in enumerate(self.task.sim_steps):
+                goal, _ = self.target(st)
+                for b in held:
+                    if b not in st.buttons:
+                        self.release(b)
+                for b in st.buttons:
+                    if b not in held:
+                        self.press(b)
+                held = list(st.buttons)
+                t_end = self._move(p, goal, st.speed)
+                p = goal
+                if st.contact:
+                    # the arm lags the hand by ~30 ms: it is there 50 ms after the hand
+                    self.log.contacts.append(((t_end + 0.05) * 1e6, i, goal.copy()))
+                    _sleep_until(t_end + 0.05)
+                if st.hold_s:
+                    time.sleep(st.hold_s)
+                    for b in held:
+                        self.release(b)
+                    held = []
+            for b in held:
+                self.release(b)
+            time.sleep(0.3)
+        except BaseException as e:  # surfaced by the teach session
+            self.log.error = e
+        finally:
+            self.log.done.set()
