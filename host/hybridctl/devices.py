@@ -89,7 +89,7 @@ def open_camera(
         return RealSenseCamera(playback=file)
     if kind == "synthetic":
         from .sim.camera import scene_camera  # lazy: the simulation loads only when asked for
-        from .sim.scene import SceneSpec
+        from .sim.scene import SceneSpec  # lazy: as above
 
         return scene_camera(SceneSpec.load(str(file)))
     raise PerceptionError(f"unknown camera {spec!r}: {CAMERA_HELP}, or --image PNG with --intrinsics K.json")
@@ -125,9 +125,8 @@ def open_rig(
     """The rig teach and run work with: the simulated one (`sim`, the objects in the task's
     demonstration scene or a random one), or the hardware at `board` and `robot`."""
     if sim:
-        # lazy: the simulation loads only when asked for
-        from .sim.rig import SimRig
-        from .sim.scene import demo_scene, random_scene
+        from .sim.rig import SimRig  # lazy: the simulation loads only when asked for
+        from .sim.scene import demo_scene, random_scene  # lazy: as above
 
         if not task.sim_steps:
             raise RobotError(f"{task.path} has no [sim] section: the simulated rig needs a scene and demonstrator steps")

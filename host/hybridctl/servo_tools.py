@@ -184,6 +184,22 @@ def setup(
     return done
 
 
+MODEL_NAMES = models.NAMES  # the --model choices: mx28, mx64, mx106, xm430 -> model number
+
+
+def model_name(number: int) -> str:
+    return models.MODELS[number]["name"]
+
+
+def describe(name: str, value: int) -> str:
+    """What a register's value means, where it needs saying."""
+    if name == "hardware_error_status":
+        return models.hw_error_text(value)
+    if name == "baud_rate":
+        return f"({models.BAUD_RATES.get(value, '?')} baud)"
+    return ""
+
+
 def info(device: str, baud: int, dxl_id: int) -> list[tuple[str, int, int, str, int]]:
     """(name, address, size, access, value) for every item of the servo's control table."""
     rows = []

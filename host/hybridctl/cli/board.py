@@ -14,29 +14,28 @@ def sim_group() -> None:
 
 @sim_group.command("servos")
 @click.option("--ids", default="1,2", show_default=True, help="servo ids, comma-separated")
-@click.option("--model", "model_name", type=click.Choice(["mx28", "mx64", "mx106", "xm430"]), default="mx28", show_default=True)
+@click.option("--model", "model_key", type=click.Choice(["mx28", "mx64", "mx106", "xm430"]), default="mx28", show_default=True)
 @click.option("--link", required=True, type=click.Path(dir_okay=False), help="make this path a symlink to the pseudo-terminal")
-def sim_servos(ids: str, model_name: str, link: str) -> None:
+def sim_servos(ids: str, model_key: str, link: str) -> None:
     """Serve simulated Dynamixel servos on a pseudo-terminal until interrupted.
 
     Any Protocol 2.0 client (dynamixel-sdk, the Dynamixel Wizard through socat, the
     firmware's driver) opens LINK like a U2D2 port."""
     import time
 
-    from firmware.dxl import models
-
     from ..emulator import EmulatorError, make_servos, parse_ids, servo_server
+    from ..servo_tools import MODEL_NAMES, model_name
 
     try:
         id_list = parse_ids(ids)
     except EmulatorError as e:
         raise click.BadParameter(str(e), param_hint="--ids") from None
-    number = models.NAMES[model_name]
+    number = MODEL_NAMES[model_key]
     try:
         srv = servo_server(make_servos(id_list, number), link).start()
     except FileExistsError as e:
         raise click.ClickException(str(e)) from None
-    click.echo(f"{len(id_list)} simulated {models.MODELS[number]['name']} (ids {ids}) on {srv.path}, linked at {link}")
+    click.echo(f"{len(id_list)} simulated {model_name(number)} (ids {ids}) on {srv.path}, linked at {link}")
     click.echo("Ctrl-C to stop")
     try:
         while True:
@@ -53,9 +52,9 @@ def sim_servos(ids: str, model_name: str, link: str) -> None:
 )
 @click.option("--runtime", type=click.Choice(["cpython", "micropython"]), default="cpython", show_default=True)
 @click.option("--ids", default="1,2", show_default=True, help="simulated servo ids")
-@click.option("--model", "model_name", type=click.Choice(["mx28", "mx64", "mx106", "xm430"]), default="mx28", show_default=True)
+@click.option("--model", "model_key", type=click.Choice(["mx28", "mx64", "mx106", "xm430"]), default="mx28", show_default=True)
 @click.option("--storage", type=click.Path(file_okay=False), help="folder for the board's flash (parameters); default in memory")
-def emulate(link: str, runtime: str, ids: str, model_name: str, storage: str | None) -> None:
+def emulate(link: str, runtime: str, ids: str, model_key: str, storage: str | None) -> None:
     """Run the board firmware on simulated hardware behind a pseudo-terminal.
 
     Open LINK with `hybridctl` (or any serial tool) like a board. Test-only commands go
@@ -63,12 +62,11 @@ def emulate(link: str, runtime: str, ids: str, model_name: str, storage: str | N
     inject overload|overheat|silent|corrupt|late|clear ID [VALUE], stall MS, reset."""
     import time
 
-    from firmware.dxl import models
-
     from ..emulator import Emulator, EmulatorError, parse_ids, stop_on_sigterm
+    from ..servo_tools import MODEL_NAMES
 
     try:
-        emu = Emulator(link, runtime, parse_ids(ids), models.NAMES[model_name], storage).start()
+        emu = Emulator(link, runtime, parse_ids(ids), MODEL_NAMES[model_key], storage).start()
     except (EmulatorError, OSError) as e:
         raise click.ClickException(str(e)) from None
     click.echo(f"emulated board ({runtime}) on {emu.path}, linked at {link}; control socket {emu.control_path}")
@@ -166,14 +164,8 @@ def servo_setup(port, baud, dxl_id, new_id, new_baud, mode, pwm_limit, current_l
 @servo_errors
 def servo_info(dxl_id: int, port: str, baud: int) -> None:
     """Dump one servo's control table."""
-    from firmware.dxl import models
-
-    from ..servo_tools import info
+    from ..servo_tools import describe, info
 
     for name, addr, size, access, value in info(port, baud, dxl_id):
-        extra = ""
-        if name == "hardware_error_status":
-            extra = "  " + models.hw_error_text(value)
-        elif name == "baud_rate":
-            extra = f"  ({models.BAUD_RATES.get(value, '?')} baud)"
-        click.echo(f"{addr:4d}  {name:24s} {size}  {access:10s} {value}{extra}")
+        extra = describe(name, value)
+        click.echo(f"{addr:4d}  {name:24s} {size}  {access:10s} {value}" + (f"  {extra}" if extra else ""))
