@@ -18,10 +18,33 @@ from firmware.params import TABLE, Params, index
 from protocol import codec as C
 
 FW_VERSION = "0.1.0"
-CYCLE_ADDR = 124  # Present PWM .. Present Position: 124 PWM, 126 load/current, 128 velocity, 132 position
-CYCLE_LEN = 12
-ADDR_GOAL_PWM = 100
-ADDR_GOAL_CURRENT = 102
+# one sync read per period: Present PWM .. Present Position (PWM, load/current, velocity, position)
+CYCLE_ADDR = models.PRESENT_PWM
+CYCLE_LEN = models.PRESENT_POSITION + 4 - CYCLE_ADDR
+_CYCLE_VEL = models.PRESENT_VELOCITY - CYCLE_ADDR
+_CYCLE_POS = models.PRESENT_POSITION - CYCLE_ADDR
+_TORQUE = models.TORQUE_ENABLE
+_HW_ERROR = models.HARDWARE_ERROR_STATUS
+_ALERT = 0x80  # the status packet's error byte: a hardware error is latched (Hardware Error Status)
+
+# where each STATE field sits in the values it is encoded from (protocol/codec.py's table)
+_S_MODE = C.fixed_index("STATE", "mode")
+_S_FLAGS = C.fixed_index("STATE", "flags")
+_S_BUTTONS = C.fixed_index("STATE", "buttons")
+_S_FAULT = C.fixed_index("STATE", "fault")
+_S_REF = C.fixed_index("STATE", "ref_um")
+_S_LEN = C.fixed_index("STATE", "len_um")
+_S_VEL = C.fixed_index("STATE", "vel_um_s")
+_S_OUT = C.fixed_index("STATE", "out")
+_S_SERVO_ERR = C.fixed_index("STATE", "servo_err")
+_S_LAST_REF = C.fixed_index("STATE", "last_ref_seq")
+_S_RX = C.fixed_index("STATE", "rx_frames")
+_S_CRC = C.fixed_index("STATE", "crc_errors")
+_S_GAPS = C.fixed_index("STATE", "seq_gaps")
+_S_OVERRUNS = C.fixed_index("STATE", "overruns")
+_S_BUS_TO = C.fixed_index("STATE", "bus_timeouts")
+_S_LOOP_MAX = C.fixed_index("STATE", "loop_us_max")
+_S_HEAP = C.fixed_index("STATE", "free_heap")
 
 _P_KP = index("kp_q10")
 _P_KD = index("kd_q16")
@@ -119,7 +142,7 @@ class Board:
         self.period_us = 1000000 // p[index("loop_hz")]
         self.state_period_us = 1000000 // p[index("state_hz")]
         self.buttons.debounce_us = p[index("debounce_ms")] * 1000
-        self.goal_addr = ADDR_GOAL_CURRENT if p[_P_OUTPUT] == 1 else ADDR_GOAL_PWM
+        self.goal_addr = models.GOAL_CURRENT if p[_P_OUTPUT] == 1 else models.GOAL_PWM
         self.stall_us = p[index("stall_ms")] * 1000
 
     # ---- time --------------------------------------------------------------------------
@@ -159,28 +182,24 @@ class Board:
 
     def send_state(self):
         v = self.sv
-        v[0] = self.mode
-        v[1] = self.flags | (C.FLAG_PARAMS_DIRTY if self.params.dirty else 0)
-        v[2] = self.buttons.state
-        v[3] = self.fault
-        v[4] = self.ref_nm[0] // 1000
-        v[5] = self.ref_nm[1] // 1000
-        v[6] = self.len_um[0]
-        v[7] = self.len_um[1]
-        v[8] = self.vel_um_s[0]
-        v[9] = self.vel_um_s[1]
-        v[10] = self.out[0]
-        v[11] = self.out[1]
-        v[12] = self.servo_err[0]
-        v[13] = self.servo_err[1]
-        v[14] = self.last_ref_seq
-        v[15] = self.reader.frames & 0x3FFFFFFF
-        v[16] = self.reader.crc_errors & 0xFFFF
-        v[17] = self.seq_gaps & 0xFFFF
-        v[18] = self.overruns & 0xFFFF
-        v[19] = self.bus.timeouts & 0xFFFF
-        v[20] = self.loop_us_max if self.loop_us_max < 0xFFFF else 0xFFFF
-        v[21] = self.hal.free_heap()
+        v[_S_MODE] = self.mode
+        v[_S_FLAGS] = self.flags | (C.FLAG_PARAMS_DIRTY if self.params.dirty else 0)
+        v[_S_BUTTONS] = self.buttons.state
+        v[_S_FAULT] = self.fault
+        for i in range(2):
+            v[_S_REF + i] = self.ref_nm[i] // 1000
+            v[_S_LEN + i] = self.len_um[i]
+            v[_S_VEL + i] = self.vel_um_s[i]
+            v[_S_OUT + i] = self.out[i]
+            v[_S_SERVO_ERR + i] = self.servo_err[i]
+        v[_S_LAST_REF] = self.last_ref_seq
+        v[_S_RX] = self.reader.frames & 0x3FFFFFFF
+        v[_S_CRC] = self.reader.crc_errors & 0xFFFF
+        v[_S_GAPS] = self.seq_gaps & 0xFFFF
+        v[_S_OVERRUNS] = self.overruns & 0xFFFF
+        v[_S_BUS_TO] = self.bus.timeouts & 0xFFFF
+        v[_S_LOOP_MAX] = self.loop_us_max if self.loop_us_max < 0xFFFF else 0xFFFF
+        v[_S_HEAP] = self.hal.free_heap()
         n = C.encode_fixed_into(self.txbuf, self.rawbuf, C.K_STATE, self.seq, self.t_lo, self.t_hi, v)
         self.seq = (self.seq + 1) & 0xFFFF
         self.hal.link.write(self.txbuf, n)
@@ -344,23 +363,23 @@ class Board:
                     sid,
                     "servo %d (%s) has no %s mode; set output=0 (PWM)" % (sid, models.MODELS[model]["name"], "current"),
                 )
-            code, hw = bus.read(sid, 70, 1)
+            code, hw = bus.read(sid, _HW_ERROR, 1)
             if code != B.OK:
                 return False, sid, "servo %d: reading its error status failed" % sid
             if hw:
                 return False, sid, "servo %d reports %s" % (sid, models.hw_error_text(hw))
-            if bus.write(sid, 64, 0, 1) != B.OK:
+            if bus.write(sid, _TORQUE, 0, 1) != B.OK:
                 return False, sid, "servo %d refused torque off" % sid
             # the factory Return Delay Time (500 us per reply) would eat the loop's budget;
             # an EEPROM item: written only when it differs
-            code, delay = bus.read(sid, 9, 1)
-            if code == B.OK and delay and bus.write(sid, 9, 0, 1) != B.OK:
+            code, delay = bus.read(sid, models.RETURN_DELAY_TIME, 1)
+            if code == B.OK and delay and bus.write(sid, models.RETURN_DELAY_TIME, 0, 1) != B.OK:
                 return False, sid, "servo %d refused Return Delay Time 0" % sid
-            if bus.write(sid, 11, mode, 1) != B.OK:
+            if bus.write(sid, models.OPERATING_MODE, mode, 1) != B.OK:
                 return False, sid, "servo %d refused operating mode %d" % (sid, mode)
             if bus.write(sid, self.goal_addr, 0, 2) != B.OK:
                 return False, sid, "servo %d refused a zero goal" % sid
-            if bus.write(sid, 64, 1, 1) != B.OK:
+            if bus.write(sid, _TORQUE, 1, 1) != B.OK:
                 return False, sid, "servo %d refused torque on" % sid
         self.flags |= C.FLAG_TORQUE
         self.timeouts_in_row[0] = 0
@@ -373,11 +392,11 @@ class Board:
             code, model, _fw = self.bus.ping(self.ids[i])
             self.models[i] = model if code == B.OK else 0
             if code == B.OK:
-                self.bus.write(self.ids[i], 64, 0, 1)
+                self.bus.write(self.ids[i], _TORQUE, 0, 1)
 
     def torque_off(self):
         for i in range(2):
-            self.bus.write(self.ids[i], 64, 0, 1)
+            self.bus.write(self.ids[i], _TORQUE, 0, 1)
         self.flags &= ~C.FLAG_TORQUE
         self.out[0] = 0
         self.out[1] = 0
@@ -471,8 +490,8 @@ class Board:
             if bus.rx_ok[i]:
                 self.timeouts_in_row[i] = 0
                 self.servo_err[i] = bus.rx_err[i]
-                ticks = bus.value(i, CYCLE_LEN, 8, 4, True)
-                vel = bus.value(i, CYCLE_LEN, 4, 4, True)
+                ticks = bus.value(i, CYCLE_LEN, _CYCLE_POS, 4, True)
+                vel = bus.value(i, CYCLE_LEN, _CYCLE_VEL, 4, True)
                 d = p[_P_DIR[i]]
                 self.len_um[i] = control.length_um(ticks, p[_P_ZERO[i]], d, self.q8)
                 self.vel_um_s[i] = control.velocity_um_s(vel, d, self.vscale)
@@ -487,8 +506,8 @@ class Board:
             if self.timeouts_in_row[i] >= limit:
                 self.enter_fault(C.FAULT_BUS_TIMEOUT, self.ids[i], self.timeouts_in_row[i])
                 return
-            if self.servo_err[i] & 0x80:
-                code, hw = self.bus.read(self.ids[i], 70, 1)
+            if self.servo_err[i] & _ALERT:
+                code, hw = self.bus.read(self.ids[i], _HW_ERROR, 1)
                 self.enter_fault(C.FAULT_SERVO_HW_ERROR, self.ids[i], hw if code == B.OK else 0)
                 return
 

@@ -788,6 +788,16 @@ def encode_fixed_into(out, raw, kid, seq, t_lo, t_hi, vals):
     return n + 1
 
 
+def fixed_index(kind, field):
+    """Where a field's (first) value sits in a fixed-layout kind's flattened vals array."""
+    i = 0
+    for fname, cnt in _lookup(kind).plan:
+        if fname == field:
+            return i
+        i += cnt or 1
+    raise ProtocolError("%s has no field %s" % (kind, field))
+
+
 def fixed_count(kind):
     """How many flattened values a fixed-layout kind carries (size of its vals array)."""
     lay = _lookup(kind).layout

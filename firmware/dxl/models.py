@@ -77,6 +77,24 @@ def _table(extra_eeprom=(), extra_ram=(), drop=(), overrides=None):
     return out
 
 
+def _addr(name):
+    for it in _COMMON_EEPROM + _COMMON_RAM + _CURRENT_EEPROM + _CURRENT_RAM:
+        if it[0] == name:
+            return it[1]
+    raise KeyError(name)
+
+
+# Addresses that every supported model shares, by the e-manual's register names
+RETURN_DELAY_TIME = _addr("return_delay_time")
+OPERATING_MODE = _addr("operating_mode")
+TORQUE_ENABLE = _addr("torque_enable")
+HARDWARE_ERROR_STATUS = _addr("hardware_error_status")
+GOAL_PWM = _addr("goal_pwm")
+GOAL_CURRENT = _addr("goal_current")
+PRESENT_PWM = _addr("present_pwm")
+PRESENT_VELOCITY = _addr("present_velocity")
+PRESENT_POSITION = _addr("present_position")
+
 # Operating modes (e-manual, Operating Mode 11): 0 current, 1 velocity, 3 position,
 # 4 extended position (multi-turn), 5 current-based position, 16 PWM (voltage).
 MODE_CURRENT = 0
