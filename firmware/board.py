@@ -1,5 +1,5 @@
 # The tendon board: modes, the host link, buttons, watchdogs and the fixed-rate loop.
-# Hardware comes in through `hal` (hal/rp2040.py on the board, hal/sim.py elsewhere):
+# Hardware comes in through `hal` (hal/rp2040.py on the board, host/boardsim/hal.py elsewhere):
 #   hal.clock   ticks_us(), ticks_diff(a, b), ticks_add(a, d), sleep_us(us)
 #   hal.uart    the servo bus (see dxl/bus.py)
 #   hal.link    read_into(buf) -> n (non-blocking), write(buf, n) -> True if sent
