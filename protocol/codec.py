@@ -380,13 +380,6 @@ def kind_name(kid):
     return k.name if k else "0x%02x" % kid
 
 
-def enum_name(table, value):
-    for name, v in table:
-        if v == value:
-            return name
-    return str(value)
-
-
 # ---- schema hash -----------------------------------------------------------------
 
 

@@ -7,11 +7,10 @@ for the end-of-run report (period jitter, step cost, overruns).
 Where the system permits it, the loop's thread runs under SCHED_FIFO while the loop runs
 (as libfranka's own control thread does; a Franka workstation grants real-time priority
 to its users through /etc/security/limits.conf). The loop sleeps most of each period, so
-it takes little from the other threads, but when it wakes it no longer waits for the
-scheduler to preempt the camera's detection or the board emulator: on this 2-core
-machine, with both saturating it, that wait was the teach loop's 2-5 ms p99 jitter. Where
-the priority is not permitted the loop runs as before and its report says so.
-HYBRIDCTL_RT_PRIORITY=0 turns it off; any other value is the FIFO priority (default 10).
+it takes little from the other threads, and when it wakes it does not wait for the
+scheduler to preempt other work (BENCHMARKS.md, bench_rig, has what that wait costs).
+Where the priority is not permitted the loop runs at normal priority and its report says
+so. HYBRIDCTL_RT_PRIORITY=0 turns it off; any other value is the FIFO priority (default 10).
 """
 
 from __future__ import annotations

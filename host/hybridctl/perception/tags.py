@@ -172,8 +172,7 @@ class TagDetector:
         params = (fx, fy, cx + PIXEL_CENTRE, cy + PIXEL_CENTRE)
         # One pass for all sizes: the pose from a tag's corners is scale-equivariant (the
         # same rotation; the translation in proportion to the size, the object-space error
-        # to its square), so a pose for a unit tag is scaled to each tag's own size. Running
-        # the detector once per size, as before, doubled the time of a task with two sizes.
+        # to its square), so a pose for a unit tag is scaled to each tag's own size.
         with self._lock, LIBRARY_NOISE.counted():
             found = self.det.detect(gray, estimate_tag_pose=True, camera_params=params, tag_size=1.0)
         for d in found:
@@ -353,15 +352,10 @@ _PROBES: dict[str, object] = {}
 def make_detector(**kwargs):
     """A pupil_apriltags.Detector that is safe to destroy.
 
-    pupil-apriltags 1.0.4 frees a detector's tag families before the detector, and the
-    AprilTag library's apriltag_detector_destroy then writes into the freed families
-    (quick_decode_uninit clears their impl pointer): a heap corruption that glibc reports
-    as "mismatching next->prev_size" for tag16h5 and tagCircle49h12, and that for
-    tag36h11 showed as a segfault in a later Detector.__del__ in the test suite
-    (reproduced with MALLOC_CHECK_=3 and a create/destroy loop; upstream: the open
-    pull request pupil-labs/apriltags#65 reverses the order). Taking the families out
-    of the wrapper's own list leaves them to the detector's destroy, which then finds them
-    valid; the family tables (a few kB) are kept alive instead of freed."""
+    pupil-apriltags 1.0.4 frees a detector's tag families before the detector, whose
+    destroy then writes into them: a heap corruption (upstream: pupil-labs/apriltags#65).
+    Taking the families out of the wrapper's own list leaves them to the detector's
+    destroy, which finds them valid; the family tables (a few kB) stay alive."""
     from pupil_apriltags import Detector
 
     det = Detector(**kwargs)

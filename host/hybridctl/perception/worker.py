@@ -1,10 +1,9 @@
 """Tag detection in a child process (and, for a synthetic camera, the rendering of its frames).
 
-The camera stream runs beside the 50 Hz teach and run loops. In a thread of the same
-process, its CPU work (AprilTag detection, and on the simulated rig the rendering of each
-frame) delayed the loop's wake-ups: tools/bench_rig.py measured a teach-loop jitter p99 of
-2.8 ms with the camera at 15 Hz against 0.04 ms without it, about half from each. In a
-child process at a lower priority it takes neither the GIL nor precedence over the loop.
+The camera stream runs beside the 50 Hz teach and run loops. Its CPU work (detection, and
+on the simulated rig rendering) in a thread of the same process would delay the loops'
+wake-ups (BENCHMARKS.md, bench_rig); in a child process at a lower priority it takes
+neither the interpreter lock nor precedence over them.
 The child detects with a TagTracker (crops around the tags' last corners): its jobs are
 the frames of one stream.
 
