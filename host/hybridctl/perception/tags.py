@@ -5,6 +5,7 @@ base_T_tag = base_T_ee(t_frame) . ee_T_cam . cam_T_tag
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 import threading
@@ -266,8 +267,6 @@ class TagTracker:
         default_size: float | None = None,
         t: float = 0.0,
     ) -> list[Detection]:
-        import dataclasses
-
         since = self.frames - self._last_full
         lost = any(i not in self.tracks and self.frames - f <= self.recent for i, f in self.last_seen.items())
         self.frames += 1
