@@ -24,7 +24,7 @@ CRC_SIZE = const(2)
 MAX_PAYLOAD = const(240)
 MAX_RAW = const(250)  # header + payload + CRC, before COBS
 MAX_ENCODED = const(251)  # COBS adds one byte to frames below 254 bytes
-MAX_WIRE = const(252)  # plus the 0x00 delimiter
+MAX_WIRE = const(253)  # with a 0x00 delimiter before and after
 MAX_STR = const(200)
 MAX_LIST = const(16)
 
@@ -474,11 +474,12 @@ def cobs_decode_inplace(buf, n):
     return n - 1
 
 
-def cobs_encode_into(src, n, dst):
-    """COBS-encode src[0:n] into dst (len >= n + 1) without allocating; returns length."""
-    ci = 0
+def cobs_encode_into(src, n, dst, start=0):
+    """COBS-encode src[0:n] into dst[start:] (n + 1 bytes) without allocating; returns the
+    index after the last byte written."""
+    ci = start
     code = 1
-    o = 1
+    o = start + 1
     for i in range(n):
         b = src[i]
         if b == 0:
@@ -539,8 +540,8 @@ def encode_raw(kind, seq=0, t_us=0, **fields):
 
 
 def encode(kind, seq=0, t_us=0, **fields):
-    """A complete frame for the wire: COBS(header + payload + CRC) + 0x00."""
-    return cobs_encode(encode_raw(kind, seq, t_us, **fields)) + b"\x00"
+    """A complete frame for the wire: 0x00 + COBS(header + payload + CRC) + 0x00."""
+    return b"\x00" + cobs_encode(encode_raw(kind, seq, t_us, **fields)) + b"\x00"
 
 
 class Decoder:
@@ -628,7 +629,7 @@ class Decoder:
 def decode_frame(frame):
     """Decode one complete frame (with or without its delimiter); raises on error."""
     d = Decoder()
-    msgs = d.feed(bytes(frame).rstrip(b"\x00") + b"\x00")
+    msgs = d.feed(b"\x00" + bytes(frame).strip(b"\x00") + b"\x00")
     if len(msgs) != 1:
         c = d.counters()
         raise ProtocolError("not a valid frame: %s" % ", ".join("%s=%d" % (k, v) for k, v in c.items() if v))
@@ -751,8 +752,8 @@ def encode_fixed_into(out, raw, kid, seq, t_lo, t_hi, vals):
     """Frame a fixed-layout message from vals (flattened in table order) into out.
 
     raw is a scratch bytearray(MAX_RAW); the 32-bit time is given as two 16-bit halves
-    so that no value leaves the small-int range. Returns the bytes to send (with the
-    delimiter). Allocates nothing."""
+    so that no value leaves the small-int range. Returns the bytes to send (with both
+    delimiters). Allocates nothing."""
     lay = _LAYOUTS[kid]
     raw[0] = VERSION
     raw[1] = kid
@@ -776,7 +777,8 @@ def encode_fixed_into(out, raw, kid, seq, t_lo, t_hi, vals):
     crc = crc16_buf(raw, 0, o)
     raw[o] = crc & 0xFF
     raw[o + 1] = crc >> 8
-    n = cobs_encode_into(raw, o + CRC_SIZE, out)
+    out[0] = 0
+    n = cobs_encode_into(raw, o + CRC_SIZE, out, 1)
     out[n] = 0
     return n + 1
 

@@ -81,11 +81,11 @@ class SpecCodec:
         payload = b"".join(self._pack(t, fields[f]) for f, t in layout)
         raw = struct.pack("<BBHI", 1, kid, seq, t_us) + payload
         raw += struct.pack("<H", crc16(raw))
-        return cobs_encode(raw) + b"\x00"
+        return b"\x00" + cobs_encode(raw) + b"\x00"  # section 1: a delimiter before and after
 
     def decode(self, frame):
         """(name, seq, t_us, fields) or None."""
-        raw = cobs_decode(frame.rstrip(b"\x00"))
+        raw = cobs_decode(frame.strip(b"\x00"))
         if raw is None or len(raw) < 10 or crc16(raw[:-2]) != struct.unpack("<H", raw[-2:])[0]:
             return None
         ver, kid, seq, t_us = struct.unpack_from("<BBHI", raw)

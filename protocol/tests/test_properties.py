@@ -60,7 +60,7 @@ def test_roundtrip(m):
     name, seq, t_us, values = m
     (got,) = c.Decoder().feed(f)
     assert (got.kind, got.seq, got.t_us, got.fields) == (name, seq, t_us, values)
-    assert b"\x00" not in f[:-1] and len(f) <= c.MAX_WIRE
+    assert f[0] == 0 and f[-1] == 0 and b"\x00" not in f[1:-1] and len(f) <= c.MAX_WIRE
 
 
 @SET
@@ -71,8 +71,9 @@ def test_frames_in_garbage_are_all_recovered_in_order(msgs, garbage, chunk):
     frames = [f for f in (_frame(m) for m in msgs) if f is not None]
     stream = b""
     for i, f in enumerate(frames):
-        # garbage may be anything; a 0x00 after it ends any frame the garbage started
-        stream += garbage[i] + b"\x00" + f
+        # garbage may be anything, with no delimiter of its own: the frame's leading 0x00
+        # ends whatever the garbage started
+        stream += garbage[i] + f
     stream += garbage[-1]
     d = c.Decoder()
     got = []
@@ -118,7 +119,7 @@ def test_every_single_bit_flip_is_rejected_and_counted():
 
 def test_truncations_are_rejected():
     frame = c.encode("STATE", **{f: ([1] * int(t.split("x")[1]) if "x" in t else 1) for f, t in c.BY_NAME["STATE"].fields})
-    for n in range(1, len(frame) - 1):
+    for n in range(2, len(frame) - 1):  # the leading delimiter and at least one byte of the frame
         d = c.Decoder()
         assert d.feed(frame[:n] + b"\x00") == []
         assert d.bad_frames == 1
