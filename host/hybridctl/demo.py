@@ -25,7 +25,6 @@ from .plot import plot_recording
 from .robot.base import RobotError
 from .run import RunRefused, run
 from .session import SessionError
-from .sim.demonstrator import VirtualDemonstrator
 from .sim.rig import SimRig
 from .sim.scene import TABLE_Z, demo_scene, random_scene
 from .task import Task
@@ -52,7 +51,8 @@ def contact_errors(task: Task, teach_res, rows_actual: np.ndarray, t_exec: np.nd
     for t_us, step_i, _goal in teach_res.contacts:
         st = task.sim_steps[step_i]
         t_demo = (t_us - teach_res.first_pose_us) / 1e6
-        k = int(round(t_demo / speed * task.rate_hz))
+        # the step that streamed that moment of the plan (plan time is demo time / speed)
+        k = int(np.searchsorted(t_exec, t_demo / speed))
         k = min(max(k, 0), len(rows_actual) - 1)
         tid = task.tag_by_name(st.at).tag_id if st.at else None
         if tid is None:
@@ -64,80 +64,82 @@ def contact_errors(task: Task, teach_res, rows_actual: np.ndarray, t_exec: np.nd
     return out
 
 
+ENDED = (SessionError, BoardError, LinkLost, RobotError)  # a teach or run that ended safely, with the reason
+
+
 def demo(
     task: Task, out_dir: str, runs: int = 5, seed: int = 1, runtime: str = "micropython", echo=print, plots: bool = True
 ) -> tuple[bool, list[RunRow]]:
+    """Teach on the simulated rig, then run in `runs` random scenes. A run that is refused
+    or ends early is a row of the table with its reason, and the next scene follows; the
+    table and the JSON are written however the demo ends."""
     os.makedirs(out_dir, exist_ok=True)
     rng = np.random.default_rng(seed)
-    scene0 = demo_scene(task)
     rows: list[RunRow] = []
     t0 = time.perf_counter()
-    with SimRig(task, scene0, runtime=runtime, seed=seed) as rig:
-        h = rig.board.hello
-        assert h is not None
-        echo(
-            f"simulated rig: board firmware {h.fw_version} ({runtime}) servos {h.servo_ids} models {h.servo_models}; simulated Panda; synthetic D405"
-        )
-        echo(f"teaching '{task.name}' with the virtual demonstrator ...")
-        dem = VirtualDemonstrator(task, scene0, rig.robot, rig.press, rig.release)
-        demo_path = os.path.join(out_dir, f"{task.name}-demo.mcap")
-        tr = teach(rig, demo_path, dem, status=None)
-        echo(
-            f"  recorded {tr.samples} samples ({tr.duration_s:.1f} s), {tr.camera_frames} camera frames, {len(tr.contacts)} contacts: {demo_path}"
-        )
-        echo(f"  {tr.loop.line()}")
-        d = read_demo(demo_path)
-        if plots:
-            plot_recording(demo_path, os.path.join(out_dir, f"{task.name}-demo.png"))
-        for i in range(runs):
-            scene = random_scene(task, rng)
-            rig.set_scene(scene)
-            path = os.path.join(out_dir, f"{task.name}-run{i + 1}.mcap")
-            try:
-                r = run(rig, [d], path)
-            except RunRefused as e:
-                rows.append(
-                    RunRow(
-                        i + 1,
-                        scene.to_json(),
-                        [],
-                        math.nan,
-                        math.nan,
-                        0,
-                        [],
-                        e.result.t_transport_ms,
-                        False,
-                        str(e).splitlines()[0],
-                    )
-                )
-                continue
-            except (SessionError, BoardError, LinkLost, RobotError) as e:
-                # the run ended safely (arm holding, tendons in HOLD): a row of the table, and on
-                rows.append(RunRow(i + 1, scene.to_json(), [], math.nan, math.nan, 0, [], math.nan, False, f"ended: {e}"))
-                if rig.board.state().mode == "FAULT":
-                    rig.board.clear_fault()  # the next scene starts from a clear board
-                continue
-            assert r.actual is not None and r.t_exec is not None and r.loop is not None and r.transport is not None
-            errs = contact_errors(task, tr, r.actual, r.t_exec, task.speed, scene)
-            ok = bool(errs) and max(errs) <= task.sim_tolerance_m * 1000 and r.aborted is None
-            notable = [e for e in r.events if not e.startswith("MODE(")]
-            rows.append(
-                RunRow(
-                    i + 1,
-                    scene.to_json(),
-                    errs,
-                    r.tracking_mm.get("p95", float("nan")),
-                    r.loop.jitter_ms["p99"],
-                    r.loop.overruns,
-                    notable,
-                    r.t_transport_ms,
-                    ok,
-                )
+    try:
+        with SimRig(task, demo_scene(task), runtime=runtime, seed=seed) as rig:
+            h = rig.board.hello
+            assert h is not None
+            echo(
+                f"simulated rig: board firmware {h.fw_version} ({runtime}) servos {h.servo_ids} models {h.servo_models}; simulated Panda; synthetic D405"
             )
+            echo(f"teaching '{task.name}' with the virtual demonstrator ...")
+            demo_path = os.path.join(out_dir, f"{task.name}-demo.mcap")
+            try:
+                tr = teach(rig, demo_path, rig.demonstrator(), status=None)
+            except ENDED as e:
+                rows.append(RunRow(0, {}, [], math.nan, math.nan, 0, [], math.nan, False, f"teach ended: {e}"))
+                return False, rows
+            echo(
+                f"  recorded {tr.samples} samples ({tr.duration_s:.1f} s), {tr.camera_frames} camera frames, {len(tr.contacts)} contacts: {demo_path}"
+            )
+            echo(f"  {tr.loop.line()}")
+            d = read_demo(demo_path)
             if plots:
-                plot_transport(
-                    d, r.transport, os.path.join(out_dir, f"{task.name}-run{i + 1}.png"), title=f"{task.name} run {i + 1}"
-                )
+                plot_recording(demo_path, os.path.join(out_dir, f"{task.name}-demo.png"))
+            for i in range(runs):
+                scene = random_scene(task, rng)
+                rig.set_scene(scene)
+                rows.append(_run_one(rig, task, tr, d, scene, i + 1, out_dir, plots))
+    finally:
+        _report(task, rows, runs, out_dir, time.perf_counter() - t0, echo)
+    return all(r.ok for r in rows) and len(rows) == runs, rows
+
+
+def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, plots: bool) -> RunRow:
+    path = os.path.join(out_dir, f"{task.name}-run{index}.mcap")
+    try:
+        r = run(rig, [d], path)
+    except RunRefused as e:
+        return RunRow(
+            index, scene.to_json(), [], math.nan, math.nan, 0, [], e.result.t_transport_ms, False, str(e).splitlines()[0]
+        )
+    except ENDED as e:
+        # the run ended safely (arm holding, tendons in HOLD); the next scene starts from a clear board
+        if rig.board.state().mode == "FAULT":
+            rig.board.clear_fault()
+        return RunRow(index, scene.to_json(), [], math.nan, math.nan, 0, [], math.nan, False, f"ended: {e}")
+    assert r.actual is not None and r.t_exec is not None and r.loop is not None and r.transport is not None
+    errs = contact_errors(task, tr, r.actual, r.t_exec, task.speed, scene)
+    ok = bool(errs) and max(errs) <= task.sim_tolerance_m * 1000 and r.aborted is None
+    notable = [e for e in r.events if not e.startswith("MODE(")]
+    if plots:
+        plot_transport(d, r.transport, os.path.join(out_dir, f"{task.name}-run{index}.png"), title=f"{task.name} run {index}")
+    return RunRow(
+        index,
+        scene.to_json(),
+        errs,
+        r.tracking_mm.get("p95", math.nan),
+        r.loop.jitter_ms["p99"],
+        r.loop.overruns,
+        notable,
+        r.t_transport_ms,
+        ok,
+    )
+
+
+def _report(task: Task, rows: list[RunRow], runs: int, out_dir: str, seconds: float, echo) -> None:
     echo("")
     echo(
         f"{'run':>3}  {'contact error mm':>22}  {'tracking p95 mm':>15}  {'jitter p99 ms':>13}  {'overruns':>8}  {'transport ms':>12}  result"
@@ -148,10 +150,8 @@ def demo(
             f"{row.index:>3}  {ce:>22}  {row.tracking_p95_mm:15.1f}  {row.jitter_p99_ms:13.2f}  {row.overruns:8d}  {row.transport_ms:12.1f}  "
             f"{'ok' if row.ok else 'MISSED'}{' ' + row.note if row.note else ''}{'  events: ' + '; '.join(row.events) if row.events else ''}"
         )
-    all_ok = all(r.ok for r in rows) and len(rows) == runs
     echo(
-        f"\n{sum(r.ok for r in rows)}/{runs} runs within {task.sim_tolerance_m * 1000:.0f} mm at contact; {time.perf_counter() - t0:.0f} s; plots and recordings in {out_dir}"
+        f"\n{sum(r.ok for r in rows)}/{runs} runs within {task.sim_tolerance_m * 1000:.0f} mm at contact; {seconds:.0f} s; plots and recordings in {out_dir}"
     )
     with open(os.path.join(out_dir, f"{task.name}-results.json"), "w") as f:
         json.dump([r.__dict__ for r in rows], f, indent=1)
-    return all_ok, rows

@@ -172,6 +172,11 @@ class RateLoop:
                 self.overruns += missed
                 deadline += missed * self.period
 
+    def longest_gap_ms(self) -> float:
+        """The longest time between two step starts so far."""
+        s = self.starts
+        return max((b - a for a, b in zip(s, s[1:])), default=0.0) * 1e3
+
     def report(self) -> LoopReport:
         s = np.array(self.starts)
         periods = np.diff(s) * 1e3

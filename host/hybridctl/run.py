@@ -19,6 +19,7 @@ from typing import Any, cast
 import numpy as np
 
 from .board import BoardError, State
+from .geometry import resample_index, slerp_at
 from .link import LinkLost
 from .loop import LoopReport, RateLoop
 from .recording import Recorder
@@ -32,6 +33,56 @@ from .transport.io import keypoints_to_json
 
 # board events that end a run: the board has left RUN (or is about to) on its own
 ENDS_RUN = ("SERVO_FAULT", "BUS_TIMEOUT", "REF_TIMEOUT", "HOST_TIMEOUT")
+STALL_PERIODS = 1.5  # a gap between steps longer than this many periods is a stall
+RAMP_S = 0.4  # after a stall the plan's speed comes back from 0 to 1 over this long, smoothly
+
+
+def _smoothstep(x: float) -> float:
+    """0 -> 1 with zero velocity and acceleration at both ends (the minimum-jerk profile)."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+class PlanClock:
+    """Where in the plan the executor is: plan time advances one period per step at speed 1.
+    After a stall (this process kept off the CPU, say) the arm has held the last target; the
+    plan then resumes from there, its speed ramping up from 0 on a minimum-jerk profile, so
+    that what is commanded stays as smooth as the plan itself instead of jumping to where
+    the plan would have been or restarting at full speed."""
+
+    def __init__(self, period_s: float, end_s: float) -> None:
+        self.period = period_s
+        self.end = end_s
+        self.t = 0.0
+        self.ramp_from: float | None = None  # wall time the last stall ended
+        self.stalls: list[tuple[float, float]] = []  # (plan time, gap s)
+        self.gap = 0.0  # before the step just begun, when it was a stall
+        self._periods = 0.0
+        self._last: float | None = None
+
+    def advance(self, now: float) -> float:
+        """The plan time for the step that starts at wall time `now`."""
+        self.gap = 0.0
+        if self._last is not None:
+            gap = now - self._last
+            if gap > STALL_PERIODS * self.period:
+                self.gap = gap
+                self.stalls.append((self.t, gap))
+                self.ramp_from = now
+            speed = 1.0 if self.ramp_from is None else _smoothstep((now - self.ramp_from) / RAMP_S)
+            self._periods += speed  # whole periods while nothing stalls: plan times stay exact
+            self.t = min(self._periods * self.period, self.end)
+            if self.end - self.t < 1e-6 * self.period:
+                self.t = self.end
+        self._last = now
+        return self.t
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.end
+
+    def longest_stall(self) -> tuple[float, float]:
+        return max(self.stalls, key=lambda s: s[1]) if self.stalls else (0.0, 0.0)
 
 
 @dataclass
@@ -46,7 +97,8 @@ class RunResult:
     t_first_motion_s: float = math.nan
     t_transport_ms: float = math.nan
     actual: np.ndarray | None = None  # (N, 3) measured TCP at each streamed step
-    t_exec: np.ndarray | None = None  # (N,) seconds from the start of streaming
+    t_exec: np.ndarray | None = None  # (N,) the plan time of each streamed step (s)
+    stalls: list[tuple[float, float]] = field(default_factory=list)  # (plan time s, gap s)
     aborted: str | None = None
 
 
@@ -121,6 +173,10 @@ class Executor:
         self.t_exec: list[float] = []
         self.cam: CameraStreamer | None = None
         self.streaming = False
+        self.plan_clock: PlanClock | None = None
+        self.ref_timeout_s = math.inf  # the board's reference watchdog, read at the start
+        self._t = res.t - res.t[0]  # the plan's time and its linear part, for sampling at any time
+        self._lin = np.column_stack([res.pos, res.tendon])
 
     def execute(self, t_run0: float) -> None:
         board = self.rig.board
@@ -156,6 +212,7 @@ class Executor:
         """The board's reference watchdog starts when it enters RUN, before its ACK is back
         here: the first reference keeps flowing until the stream takes over."""
         board = self.rig.board
+        self.ref_timeout_s = board.get_param("ref_timeout_ms") / 1000.0
         first = (self.res.tendon[0, 0] * 1e6, self.res.tendon[0, 1] * 1e6)
         done = threading.Event()
 
@@ -177,25 +234,61 @@ class Executor:
         self.streaming = True
 
     def stream(self) -> None:
-        """One plan sample per period: the pose to the arm, the tendon references to the board."""
-        rig, res, rec, clock = self.rig, self.res, self.rec, self.clock
-        rate = rig.task.rate_hz
-        for k in self.loop.run(steps=len(res.t)):
-            sent = rig.robot.send_target(res.pos[k], res.quat[k])
-            rig.board.send_ref(res.tendon[k, 0] * 1e6, res.tendon[k, 1] * 1e6)
+        """Each period the plan at the plan clock's time: the pose to the arm, the tendon
+        references to the board. A stall longer than the board's reference watchdog ends the
+        run (the board holds the tendons by then); a shorter one costs only time."""
+        rig, rec, clock = self.rig, self.rec, self.clock
+        plan = self.plan_clock = PlanClock(1.0 / rig.task.rate_hz, float(self._t[-1]))
+        for k in self.loop.run():
+            tau = plan.advance(time.perf_counter())
+            if plan.gap >= self.ref_timeout_s:
+                raise SessionError(self._stall_message(plan.stalls[-1]))
+            pos, quat, tendon = self._at(tau)
+            sent = rig.robot.send_target(pos, quat)
+            rig.board.send_ref(tendon[0] * 1e6, tendon[1] * 1e6)
             p = rig.robot.pose()
             self.actual.append(p.pos)
             self.commanded.append(sent)
-            self.t_exec.append(k / rate)
+            self.t_exec.append(tau)
             if rec is not None:
                 rec.pose(clock.ns(p.t_us), p.pos, p.quat)
-                rec.pose(clock.ns(now_us()), sent, res.quat[k], topic="/tool/target")
+                rec.pose(clock.ns(now_us()), sent, quat, topic="/tool/target")
             for ev in record_board_events(rec, clock, rig.board, self.result.events):
                 if ev.name in ENDS_RUN:
-                    raise SessionError(f"the board reported {ev.describe()} during the run")
+                    raise SessionError(self._event_message(ev))
             if self.status and k % 50 == 0:
                 err_mm = np.linalg.norm(self.actual[-1] - self.commanded[-1]) * 1000
-                self.status(f"run {k / rate:5.1f}/{res.t[-1]:.1f} s  tracking {err_mm:5.1f} mm")
+                self.status(f"run {tau:5.1f}/{plan.end:.1f} s  tracking {err_mm:5.1f} mm")
+            if plan.done:
+                break
+
+    def _at(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The plan at plan time tau: positions and tendons interpolated, orientation slerped
+        (on the plan's own samples, tau lands on them: u is 0)."""
+        ii, uu = resample_index(self._t, np.array([tau]))
+        i, u = int(ii[0]), float(uu[0])
+        lin = self._lin[i] + (self._lin[i + 1] - self._lin[i]) * u
+        q = self.res.quat[i] if u == 0.0 else slerp_at(self.res.quat[i : i + 2], np.array([0]), np.array([u]))[0]
+        return lin[:3], q, lin[3:5]
+
+    def _stall_message(self, stall: tuple[float, float]) -> str:
+        tau, gap = stall
+        return (
+            f"the run stalled {gap * 1000:.0f} ms at {tau:.2f} s into the plan, longer than the board's reference "
+            f"watchdog ({self.ref_timeout_s * 1000:.0f} ms): this process was kept off the CPU (a busy machine, "
+            "see README troubleshooting). The board holds the tendons and the arm holds; run again."
+        )
+
+    def _event_message(self, ev) -> str:
+        stall = self.plan_clock.longest_stall() if self.plan_clock is not None else (0.0, 0.0)
+        if ev.name in ("REF_TIMEOUT", "HOST_TIMEOUT"):
+            what = "tendon reference" if ev.name == "REF_TIMEOUT" else "frame"
+            why = f"; this process stalled {stall[1] * 1000:.0f} ms at {stall[0]:.2f} s into the plan" if stall[1] else ""
+            return (
+                f"the board got no {what} for {ev.value} ms and held the tendons ({ev.describe()}){why}. "
+                "The arm holds; on a busy machine see README troubleshooting."
+            )
+        return f"the board reported {ev.describe()} during the run; the arm holds and the tendons are off"
 
     def end_safely(self) -> None:
         """The arm holds where it is; the tendons hold in HOLD (if the board was in RUN)."""
@@ -226,6 +319,8 @@ class Executor:
             }
             result.actual = a
             result.t_exec = np.array(self.t_exec)
+        if self.plan_clock is not None:
+            result.stalls = list(self.plan_clock.stalls)
         if self.rec is not None:
             report = {
                 "loop": result.loop.line(),

@@ -101,6 +101,14 @@ def teach(
             for e in record_board_events(rec, clock, board, events):
                 if e.name in ("SERVO_FAULT", "BUS_TIMEOUT"):
                     raise SessionError(f"the board faulted during teach: {e.describe()}; the recording so far is kept in {out}")
+                if e.name == "HOST_TIMEOUT":
+                    # the board held the tendons: the buttons no longer move them, so what
+                    # follows would be a demonstration without its tendon part
+                    raise SessionError(
+                        f"the board heard nothing from this host for {e.value} ms and held the tendons "
+                        f"(the longest gap between teach steps was {loop.longest_gap_ms():.0f} ms: a busy machine, see "
+                        f"README troubleshooting). The recording up to here is kept in {out}; teach again."
+                    )
             st = board.state(timeout=0.5)
             if chord.held(st.fields["buttons"]):
                 break

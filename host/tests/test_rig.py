@@ -109,7 +109,10 @@ def test_run_in_a_new_scene_reaches_the_contacts(taught):
     assert len(errs) == 2 and max(errs) <= task.sim_tolerance_m * 1000, errs
     # how many periods were lost is the machine's business (a benchmark figure, bench_rig);
     # that every one of them is counted is the loop's
-    assert r.loop.steps == len(r.transport.t) and r.loop.overruns >= r.loop.span_periods - (r.loop.steps - 1)
+    assert r.loop.overruns >= r.loop.span_periods - (r.loop.steps - 1)
+    # the whole plan was streamed, never ahead of itself (a stall costs time, not a jump)
+    dtau = np.diff(r.t_exec)
+    assert r.t_exec[-1] == pytest.approx(r.transport.t[-1] - r.transport.t[0]) and dtau.min() >= 0 and dtau.max() <= 0.02 + 1e-9
     assert r.tracking_mm["p95"] < 40
     time.sleep(0.1)
     assert rig.board.state(newer_than=rig.board.state()).mode == "HOLD"  # the defined end state

@@ -1,0 +1,46 @@
+"""The executor's plan clock: after a stall the plan resumes where the arm holds, its speed
+ramping up smoothly; it never jumps to where the plan would have been. Wall times here are
+given, not measured: these are properties of the clock, not of this machine."""
+
+import numpy as np
+import pytest
+
+from hybridctl.run import RAMP_S, STALL_PERIODS, PlanClock
+
+DT = 0.02
+
+
+def _run(clock: PlanClock, walls) -> np.ndarray:
+    return np.array([clock.advance(w) for w in walls])
+
+
+def test_without_a_stall_the_plan_time_is_the_step_time():
+    c = PlanClock(DT, 10.0)
+    taus = _run(c, np.arange(100) * DT)
+    assert np.allclose(taus, np.arange(100) * DT) and c.stalls == []
+
+
+@pytest.mark.parametrize("gap_s", [0.025, 0.08, 0.15, 0.5, 2.0])
+def test_after_a_stall_the_plan_resumes_where_it_was_and_ramps_up(gap_s):
+    walls = list(np.arange(50) * DT)
+    walls += list(walls[-1] + gap_s + np.arange(100) * DT)
+    c = PlanClock(DT, 100.0)
+    taus = _run(c, walls)
+    steps = np.diff(taus) / DT  # the plan's speed at each step, 1 = as planned
+    assert steps.max() <= 1.0 + 1e-9  # never faster than the plan, so never a jump ahead
+    k = 49  # the step after the gap
+    if gap_s > STALL_PERIODS * DT:
+        assert c.stalls == [(pytest.approx(taus[k]), pytest.approx(gap_s))]
+        assert steps[k] == 0.0  # resumes from where the arm held
+        ramp = steps[k : k + int(RAMP_S / DT) + 2]
+        assert np.all(np.diff(ramp) >= -1e-12) and ramp[-1] == pytest.approx(1.0)
+        # smooth: the speed changes by at most the minimum-jerk profile's peak slope per step
+        assert np.abs(np.diff(ramp)).max() <= 1.875 * DT / RAMP_S + 1e-9
+    else:
+        assert c.stalls == [] and steps[k] == pytest.approx(1.0)
+
+
+def test_the_plan_ends_on_its_last_sample():
+    c = PlanClock(DT, 1.0)
+    taus = [c.advance(k * DT) for k in range(200) if not c.done]
+    assert taus[-1] == 1.0 and len(taus) == 51
