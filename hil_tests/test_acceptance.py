@@ -317,11 +317,14 @@ def test_soak(board, target, request):
     per_min = overruns / seconds * 60
     heap = [s.fields["free_heap"] for s in states]
     heap_note = "no heap figure (CPython runtime)" if not any(heap) else f"free heap {min(heap)}..{max(heap)} B"
-    ok = gaps == 0 and reordered == 0 and board_gaps == 0 and rx >= sent and per_min <= target.tol["overruns_per_min"]
+    # a real board is held to its overrun budget; on the emulator the count measures the host
+    # machine (the simulated hardware's cost in MicroPython), so it is reported, not gated
+    budget = target.tol.get("overruns_per_min")
+    ok = gaps == 0 and reordered == 0 and board_gaps == 0 and rx >= sent and (budget is None or per_min <= budget)
     record(
         "soak",
         seconds,
-        f"no lost frames, overruns <= {target.tol['overruns_per_min']}/min",
+        "no lost frames" + (f", overruns <= {budget}/min" if budget is not None else " (overruns reported: host timing)"),
         "s",
         ok,
         f"STATE gaps {gaps}, reordered {reordered}, board saw {board_gaps} gaps in {rx} frames, {per_min:.1f} overruns/min; {heap_note}",

@@ -82,6 +82,7 @@ def _leave():
         _mp_lock()
 
 
+PHYSICS_STEP_US = 1000
 TICKS_PERIOD = 1 << 30  # rp2's time.ticks_us() wraps at 2**30
 TICKS_MAX = TICKS_PERIOD - 1
 _HALF = 1 << 29
@@ -163,12 +164,19 @@ class SimClock:
         _enter()
         try:
             if self.realtime:
-                time.sleep(us / 1e6)
-                self._sync()
+                self._sleep_real_us(us)
             else:
                 self._advance(us)
         finally:
             _leave()
+
+    def _sleep_real_us(self, us):
+        # inside the simulated hardware (heap open): sleep, then catch the clock up
+        try:
+            time.sleep_us(int(us))  # MicroPython
+        except AttributeError:
+            time.sleep(us / 1e6)
+        self._sync()
 
     def advance(self, us):
         _enter()
@@ -199,11 +207,12 @@ class SimUart:
         clock.listeners.append(self._tick)
 
     def _tick(self, us):
-        # physics in steps of 0.5 ms of simulated time
+        # physics in steps of 1 ms of simulated time: the motor's electrical time constant
+        # (rotor inertia over back-EMF damping) is about 7 ms, the firmware's period 2 ms
         self._phys_us += us
-        while self._phys_us >= 500:
-            self.bus.step(0.0005)
-            self._phys_us -= 500
+        while self._phys_us >= PHYSICS_STEP_US:
+            self.bus.step(PHYSICS_STEP_US * 1e-6)
+            self._phys_us -= PHYSICS_STEP_US
 
     def _byte_us(self):
         return 10_000_000 / self.baud
@@ -231,7 +240,19 @@ class SimUart:
     def readinto(self, buf, n):
         _enter()
         try:
-            now = self.clock.t_us
+            clock = self.clock
+            if not self.rx and self.pending and clock.realtime:
+                # nothing has crossed the wire yet: sleep until the next reply has, rather
+                # than let the driver's poll spin through the wire time (the emulator then
+                # leaves the host's cores to the host; the byte arrives when it would)
+                clock._sync()
+                due = self.pending[0][0]
+                for p in self.pending:
+                    if p[0] < due:
+                        due = p[0]
+                if due > clock.t_us:
+                    clock._sleep_real_us(min(due - clock.t_us, 5000))
+            now = clock.t_us
             if self.pending:
                 keep = []
                 for p in self.pending:

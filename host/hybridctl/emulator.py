@@ -23,6 +23,7 @@ the RP2040's speed (the loop runs at host speed), flash wear, brown-outs.
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import shutil
@@ -57,16 +58,54 @@ def micropython_exe() -> str:
     return exe
 
 
+class LineNoise:
+    """A noisy line between host and board (the fault harness's): each bit flipped with
+    probability `flip_rate`, and with probability `burst_p` per chunk of bytes a burst of
+    1-64 random bytes (0x00 among them, or not) inserted at a random place. Off by default."""
+
+    def __init__(self, flip_rate: float = 0.0, burst_p: float = 0.0, seed: int = 0) -> None:
+        import random
+
+        self.flip_rate = flip_rate
+        self.burst_p = burst_p
+        self.rng = random.Random(seed)
+        self.flips = 0
+        self.bursts = 0
+
+    def __call__(self, data: bytes) -> bytes:
+        if not data or (self.flip_rate <= 0 and self.burst_p <= 0):
+            return data
+        out = bytearray(data)
+        bits = len(out) * 8
+        if self.flip_rate > 0:
+            i = self._gap()  # flipped bits are a Bernoulli process: skip geometric gaps between them
+            while i < bits:
+                out[i // 8] ^= 1 << (i % 8)
+                self.flips += 1
+                i += 1 + self._gap()
+        if self.rng.random() < self.burst_p:
+            at = self.rng.randrange(len(out) + 1)
+            out[at:at] = bytes(self.rng.randrange(256) for _ in range(self.rng.randint(1, 64)))
+            self.bursts += 1
+        return bytes(out)
+
+    def _gap(self) -> int:
+        if self.flip_rate >= 1:
+            return 0
+        return int(math.log(1.0 - self.rng.random()) / math.log(1.0 - self.flip_rate))
+
+
 class _PtyLink:
     """The firmware's link interface over the pty master (non-blocking, like the board's)."""
 
-    def __init__(self, fd: int) -> None:
+    def __init__(self, fd: int, noise: LineNoise) -> None:
         self.fd = fd
+        self.noise = noise
         os.set_blocking(fd, False)
 
     def read_into(self, buf) -> int:
         try:
-            data = os.read(self.fd, len(buf))
+            data = self.noise(os.read(self.fd, len(buf)))[: len(buf)]
         except (BlockingIOError, OSError):
             return 0
         buf[: len(data)] = data
@@ -74,7 +113,7 @@ class _PtyLink:
 
     def write(self, buf, n) -> bool:
         try:
-            os.write(self.fd, bytes(buf[:n]))
+            os.write(self.fd, self.noise(bytes(buf[:n])))
             return True
         except (BlockingIOError, OSError):
             return False  # nobody reading: dropped, as the board drops
@@ -121,6 +160,7 @@ class Emulator:
         self._command_lock = threading.Lock()
         self._replies = threading.Condition()
         self.error: BaseException | None = None
+        self.noise = LineNoise()  # `noise FLIP_RATE BURST_P` turns it on (the host side of the line)
         self.ctl_replies: list[str] = []  # the MicroPython runtime's CTL lines, in order
         # host perf-counter microseconds at which the emulated board's clock read 0 (the
         # truth for checks of the host's clock model)
@@ -148,7 +188,7 @@ class Emulator:
         if self.storage_dir:
             os.makedirs(self.storage_dir, exist_ok=True)
             storage = FileStorage(self.storage_dir)
-        core = self.core = EmulatedBoard(_PtyLink(self.master), self.ids, self.model, storage, "emu-cpython")
+        core = self.core = EmulatedBoard(_PtyLink(self.master, self.noise), self.ids, self.model, storage, "emu-cpython")
         self.board_zero_us = core.clock.zero_wall_us
         t = threading.Thread(target=self._run_cpython, name="emulator-board", daemon=True)
         self._threads.append(t)
@@ -209,7 +249,7 @@ class Emulator:
             except OSError:
                 continue
             try:
-                self._send_record(1, data)
+                self._send_record(1, self.noise(data))
             except (BrokenPipeError, ValueError):
                 return
 
@@ -221,7 +261,7 @@ class Emulator:
             if not data:
                 return
             try:
-                os.write(self.master, data)
+                os.write(self.master, self.noise(data))
             except OSError:
                 pass
 
@@ -322,6 +362,8 @@ class Emulator:
         text = text.strip()
         if len(text) > MAX_COMMAND or "\n" in text:
             return f"error a command is one line of at most {MAX_COMMAND} bytes: {USAGE}"
+        if text.split()[:1] == ["noise"]:
+            return self._set_noise(text.split()[1:])
         if self.core is not None:
             return self.core.control(text)
         if self._proc is None:
@@ -333,6 +375,17 @@ class Emulator:
             if reply == "ok" and text.split()[0] == "alloc_check":
                 reply = self._await("alloc_check ", n0, timeout)
             return reply
+
+    def _set_noise(self, args: list[str]) -> str:
+        """noise FLIP_RATE BURST_P: bit flips per bit and garbage bursts per chunk on the line."""
+        try:
+            flip, burst = (float(a) for a in args)
+        except ValueError:
+            return "error noise takes FLIP_RATE BURST_P, two numbers from 0 to 1 (0 0: a clean line)"
+        if not (0 <= flip <= 1 and 0 <= burst <= 1):
+            return "error noise takes FLIP_RATE BURST_P, two numbers from 0 to 1 (0 0: a clean line)"
+        self.noise.flip_rate, self.noise.burst_p = flip, burst
+        return "ok"
 
     def _await(self, prefix: str, n0: int, timeout: float) -> str:
         deadline = time.monotonic() + timeout
