@@ -427,6 +427,11 @@ class Emulator:
         return reply
 
     @property
+    def board_pid(self) -> int | None:
+        """The MicroPython runtime's process (the emulated board as a machine of its own)."""
+        return self._proc.pid if self._proc is not None else None
+
+    @property
     def hal(self) -> Any:
         return self.core.hal if self.core is not None else None
 

@@ -192,3 +192,56 @@ class RateLoop:
             self.realtime,
             int(round((s[-1] - s[0]) / self.period)) if len(s) > 1 else 0,
         )
+
+
+STALL_PERIODS = 1.5  # a gap between steps longer than this many periods is a stall
+RAMP_S = 0.4  # after a stall the plan's speed comes back from 0 to 1 over this long, smoothly
+
+
+def smoothstep(x: float) -> float:
+    """0 -> 1 with zero velocity and acceleration at both ends (the minimum-jerk profile)."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+class PlanClock:
+    """Where in a plan a streaming loop is (the run's executor, an arm's approach): plan time
+    advances one period per step at speed 1.
+    After a stall (this process kept off the CPU, say) the arm has held the last target; the
+    plan then resumes from there, its speed ramping up from 0 on a minimum-jerk profile, so
+    that what is commanded stays as smooth as the plan itself instead of jumping to where
+    the plan would have been or restarting at full speed."""
+
+    def __init__(self, period_s: float, end_s: float) -> None:
+        self.period = period_s
+        self.end = end_s
+        self.t = 0.0
+        self.ramp_from: float | None = None  # wall time the last stall ended
+        self.stalls: list[tuple[float, float]] = []  # (plan time, gap s)
+        self.gap = 0.0  # before the step just begun, when it was a stall
+        self._periods = 0.0
+        self._last: float | None = None
+
+    def advance(self, now: float) -> float:
+        """The plan time for the step that starts at wall time `now`."""
+        self.gap = 0.0
+        if self._last is not None:
+            gap = now - self._last
+            if gap > STALL_PERIODS * self.period:
+                self.gap = gap
+                self.stalls.append((self.t, gap))
+                self.ramp_from = now
+            speed = 1.0 if self.ramp_from is None else smoothstep((now - self.ramp_from) / RAMP_S)
+            self._periods += speed  # whole periods while nothing stalls: plan times stay exact
+            self.t = min(self._periods * self.period, self.end)
+            if self.end - self.t < 1e-6 * self.period:
+                self.t = self.end
+        self._last = now
+        return self.t
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.end
+
+    def longest_stall(self) -> tuple[float, float]:
+        return max(self.stalls, key=lambda s: s[1]) if self.stalls else (0.0, 0.0)

@@ -18,10 +18,12 @@ from typing import Any, cast
 
 import numpy as np
 
-from .board import BoardError, State
+from protocol import codec as C
+
+from .board import MODE_NAMES, BoardError, State
 from .geometry import resample_index, slerp_at
 from .link import LinkLost
-from .loop import LoopReport, RateLoop
+from .loop import LoopReport, PlanClock, RateLoop
 from .recording import Recorder
 from .rig import Rig
 from .robot.base import RobotError
@@ -33,56 +35,6 @@ from .transport.io import keypoints_to_json
 
 # board events that end a run: the board has left RUN (or is about to) on its own
 ENDS_RUN = ("SERVO_FAULT", "BUS_TIMEOUT", "REF_TIMEOUT", "HOST_TIMEOUT")
-STALL_PERIODS = 1.5  # a gap between steps longer than this many periods is a stall
-RAMP_S = 0.4  # after a stall the plan's speed comes back from 0 to 1 over this long, smoothly
-
-
-def _smoothstep(x: float) -> float:
-    """0 -> 1 with zero velocity and acceleration at both ends (the minimum-jerk profile)."""
-    x = min(max(x, 0.0), 1.0)
-    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
-
-
-class PlanClock:
-    """Where in the plan the executor is: plan time advances one period per step at speed 1.
-    After a stall (this process kept off the CPU, say) the arm has held the last target; the
-    plan then resumes from there, its speed ramping up from 0 on a minimum-jerk profile, so
-    that what is commanded stays as smooth as the plan itself instead of jumping to where
-    the plan would have been or restarting at full speed."""
-
-    def __init__(self, period_s: float, end_s: float) -> None:
-        self.period = period_s
-        self.end = end_s
-        self.t = 0.0
-        self.ramp_from: float | None = None  # wall time the last stall ended
-        self.stalls: list[tuple[float, float]] = []  # (plan time, gap s)
-        self.gap = 0.0  # before the step just begun, when it was a stall
-        self._periods = 0.0
-        self._last: float | None = None
-
-    def advance(self, now: float) -> float:
-        """The plan time for the step that starts at wall time `now`."""
-        self.gap = 0.0
-        if self._last is not None:
-            gap = now - self._last
-            if gap > STALL_PERIODS * self.period:
-                self.gap = gap
-                self.stalls.append((self.t, gap))
-                self.ramp_from = now
-            speed = 1.0 if self.ramp_from is None else _smoothstep((now - self.ramp_from) / RAMP_S)
-            self._periods += speed  # whole periods while nothing stalls: plan times stay exact
-            self.t = min(self._periods * self.period, self.end)
-            if self.end - self.t < 1e-6 * self.period:
-                self.t = self.end
-        self._last = now
-        return self.t
-
-    @property
-    def done(self) -> bool:
-        return self.t >= self.end
-
-    def longest_stall(self) -> tuple[float, float]:
-        return max(self.stalls, key=lambda s: s[1]) if self.stalls else (0.0, 0.0)
 
 
 @dataclass
@@ -195,6 +147,10 @@ class Executor:
                 board.on_state.remove(self._on_state)
             self.report()
 
+    def _record_target(self, t_us: float, pos: np.ndarray, quat: np.ndarray) -> None:
+        if self.rec is not None:
+            self.rec.pose(self.clock.ns(t_us), pos, quat, topic="/tool/target")
+
     def _on_state(self, st: State) -> None:
         if self.rec is not None:
             record_state(self.rec, self.clock, st)
@@ -202,7 +158,7 @@ class Executor:
     def approach(self) -> None:
         """Slowly to the start pose, then Cartesian impedance at the task's stiffness."""
         task, res = self.rig.task, self.res
-        self.rig.robot.move_to(res.pos[0], res.quat[0], speed_m_s=0.15)
+        self.rig.robot.move_to(res.pos[0], res.quat[0], speed_m_s=0.15, on_sent=self._record_target)
         self.rig.robot.start_impedance(task.stiffness_trans, task.stiffness_rot)
         if self.rec is not None:
             self.cam = CameraStreamer(self.rig, self.rec, self.clock, task.camera_hz).start()
@@ -244,6 +200,7 @@ class Executor:
             if plan.gap >= self.ref_timeout_s:
                 raise SessionError(self._stall_message(plan.stalls[-1]))
             pos, quat, tendon = self._at(tau)
+            t_sent = now_us()
             sent = rig.robot.send_target(pos, quat)
             rig.board.send_ref(tendon[0] * 1e6, tendon[1] * 1e6)
             p = rig.robot.pose()
@@ -252,10 +209,13 @@ class Executor:
             self.t_exec.append(tau)
             if rec is not None:
                 rec.pose(clock.ns(p.t_us), p.pos, p.quat)
-                rec.pose(clock.ns(now_us()), sent, quat, topic="/tool/target")
-            for ev in record_board_events(rec, clock, rig.board, self.result.events):
-                if ev.name in ENDS_RUN:
-                    raise SessionError(self._event_message(ev))
+                self._record_target(t_sent, sent, quat)
+            evs = record_board_events(rec, clock, rig.board, self.result.events)
+            # what ended the run: a watchdog or fault event, else the board leaving RUN (a
+            # loop-stall fault announces itself only by its mode)
+            ending = [e for e in evs if e.name in ENDS_RUN] or [e for e in evs if e.name == "MODE" and e.arg != C.MODE_RUN]
+            if ending:
+                raise SessionError(self._event_message(ending[0]))
             if self.status and k % 50 == 0:
                 err_mm = np.linalg.norm(self.actual[-1] - self.commanded[-1]) * 1000
                 self.status(f"run {tau:5.1f}/{plan.end:.1f} s  tracking {err_mm:5.1f} mm")
@@ -288,6 +248,8 @@ class Executor:
                 f"the board got no {what} for {ev.value} ms and held the tendons ({ev.describe()}){why}. "
                 "The arm holds; on a busy machine see README troubleshooting."
             )
+        if ev.name == "MODE":
+            return f"the board left RUN for {MODE_NAMES.get(ev.arg, ev.arg)} ({ev.describe()}); the arm holds"
         return f"the board reported {ev.describe()} during the run; the arm holds and the tendons are off"
 
     def end_safely(self) -> None:

@@ -5,7 +5,7 @@ given, not measured: these are properties of the clock, not of this machine."""
 import numpy as np
 import pytest
 
-from hybridctl.run import RAMP_S, STALL_PERIODS, PlanClock
+from hybridctl.loop import RAMP_S, STALL_PERIODS, PlanClock
 
 DT = 0.02
 

@@ -12,11 +12,16 @@ from __future__ import annotations
 import math
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..geometry import slerp_at
+from ..loop import PlanClock, smoothstep
+
+APPROACH_PERIOD_S = 0.02  # the approach streams at 50 Hz, as the executor does
+OnSent = Callable[[float, np.ndarray, np.ndarray], None]
 
 
 class RobotError(RuntimeError):
@@ -89,14 +94,24 @@ class Robot(ABC):
     def _send_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
         """The implementation's send of a target that is already clipped and normalised."""
 
-    def move_to(self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float = 0.1, settle_m: float = 0.002) -> None:
-        """Slow, smooth motion to a pose (blocking), the pose clipped to the workspace."""
+    def move_to(
+        self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float = 0.1, settle_m: float = 0.002, on_sent: OnSent | None = None
+    ) -> None:
+        """Slow, smooth motion to a pose (blocking), the pose clipped to the workspace;
+        `on_sent(t_us, pos, quat)` hears every target streamed on the way (to record it)."""
         p = self.limits.clip(np.asarray(pos, dtype=float), None)
-        self._move_to(p, np.asarray(quat, dtype=float), speed_m_s, settle_m)
+        self._move_to(p, np.asarray(quat, dtype=float), speed_m_s, settle_m, on_sent)
 
-    def _move_to(self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float, settle_m: float) -> None:
+    def _send_and_tell(self, pos: np.ndarray, quat: np.ndarray, on_sent: OnSent | None) -> None:
+        t_us = time.perf_counter_ns() / 1000.0
+        sent = self.send_target(pos, quat)
+        if on_sent is not None:
+            on_sent(t_us, sent, quat)
+
+    def _move_to(self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float, settle_m: float, on_sent: OnSent | None) -> None:
         """A minimum-jerk path streamed at 50 Hz through the impedance controller (each step
-        through send_target), at most `speed_m_s` on average."""
+        through send_target), at most `speed_m_s` on average. Timed by a plan clock: after a
+        stall it resumes where it was and ramps back up, never a burst of catch-up targets."""
         start = self.pose()
         p0, q0 = start.pos, start.quat
         p1, q1 = np.asarray(pos, dtype=float), np.asarray(quat, dtype=float)
@@ -104,20 +119,23 @@ class Robot(ABC):
             q1 = -q1
         ang = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1)))))
         dur = max(float(np.linalg.norm(p1 - p0)) / speed_m_s, ang / 0.5, 0.2)
-        n = int(dur * 50) + 1
-        t0 = time.perf_counter()
-        for k in range(1, n + 1):
-            s = k / n
-            s = 10 * s**3 - 15 * s**4 + 6 * s**5
-            q = slerp_at(np.array([q0, q1]), np.array([0]), np.array([s]))[0]
-            self.send_target(p0 + (p1 - p0) * s, q)
-            delay = t0 + k * 0.02 - time.perf_counter()
+        plan = PlanClock(APPROACH_PERIOD_S, dur)
+        plan.advance(time.perf_counter())  # the plan's start: where the arm is
+        t_next = time.perf_counter()
+        while not plan.done:
+            t_next += APPROACH_PERIOD_S
+            delay = t_next - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
+            else:
+                t_next = time.perf_counter()  # behind: from now on, not a burst to catch up
+            s = smoothstep(plan.advance(time.perf_counter()) / dur)
+            q = slerp_at(np.array([q0, q1]), np.array([0]), np.array([s]))[0]
+            self._send_and_tell(p0 + (p1 - p0) * s, q, on_sent)
         deadline = time.monotonic() + 2.0
         while float(np.linalg.norm(self.pose().pos - p1)) > settle_m and time.monotonic() < deadline:
-            self.send_target(p1, q1)
-            time.sleep(0.02)
+            self._send_and_tell(p1, q1, on_sent)
+            time.sleep(APPROACH_PERIOD_S)
 
     @abstractmethod
     def stop(self) -> None:

@@ -230,7 +230,7 @@ class FR3Robot(Robot):
         except Exception as e:  # noqa: BLE001 - surfaced to the caller on its next command
             self.error = _explain(e)
 
-    def _move_to(self, p: np.ndarray, quat: np.ndarray, speed_m_s: float, settle_m: float) -> None:
+    def _move_to(self, p: np.ndarray, quat: np.ndarray, speed_m_s: float, settle_m: float, on_sent=None) -> None:
         """A jerk-limited Cartesian motion (blocking) at a dynamics factor for about
         `speed_m_s`; the FR3's own limits are 3 m/s, so 0.1 m/s is a factor of 0.033."""
         self._check()
@@ -243,6 +243,8 @@ class FR3Robot(Robot):
         except Exception as e:
             raise _explain(e) from e
         self.last_sent = p
+        if on_sent is not None:  # the robot's own generator moved it there: the goal is what was sent
+            on_sent(time.perf_counter_ns() / 1000.0, p, np.asarray(quat, dtype=float))
 
     def stop(self) -> None:
         """End any motion: the robot holds where it is (its own joint controller)."""
