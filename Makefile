@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 
-.PHONY: demo test lint typecheck unit test-fr3 hil-quick fuzz bench hil clean
+.PHONY: demo test lint typecheck unit test-fr3 hil-quick fuzz bench hil chaos clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -58,6 +58,10 @@ hil: $(STAMP)
 	$(PY) -m pytest hil_tests -p no:cacheprovider --runtime micropython --soak-s 60 --report hil-report-micropython.json
 
 test: lint typecheck unit test-fr3 hil-quick
+
+# the fault harness: teach and run under load, stalls and a noisy link (~25 min; make test runs two cases)
+chaos: $(STAMP)
+	$(PY) tools/chaos.py --json chaos-report.json
 
 bench: $(STAMP)
 	@for b in tools/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

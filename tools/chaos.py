@@ -14,7 +14,9 @@ under MicroPython), in a child process, while this process applies the fault:
                           (what a second rig's loops and emulated board take)
     memory                a process holding 70 % of the available memory and touching it
     host-stop-MS-PHASE    the host process stopped (SIGSTOP) for MS ms at a random moment of
-                          teach or run, then continued; MS in 30, 80, 150, 500, 2000
+                          teach, of run (detection, transport, approach or streaming), or of
+                          the run's streaming alone (stream), then continued; MS in 30, 80,
+                          150, 500, 2000
     board-stop-MS-run     the emulated board's process stopped the same way during the run
     noise                 bit flips (1e-4 per bit) and garbage bursts on the link, both ways
 
@@ -49,12 +51,12 @@ import numpy as np  # noqa: E402
 
 LIMITS = {"v": 1.7, "a": 13.0, "j": 6500.0}  # the Panda's Cartesian limits (transport.preflight.Limits)
 STOPS_MS = (30, 80, 150, 500, 2000)
-QUICK = ("host-stop-150-run", "host-stop-500-run")
+QUICK = ("host-stop-150-stream", "host-stop-500-stream")  # make test: a stall the run rides out, one it ends on
 
 
 def all_cases() -> list[str]:
     cases = ["baseline", "cpu2", "rt-neighbour", "memory"]
-    cases += [f"host-stop-{ms}-{ph}" for ph in ("teach", "run") for ms in STOPS_MS]
+    cases += [f"host-stop-{ms}-{ph}" for ph in ("teach", "run", "stream") for ms in STOPS_MS]
     cases += [f"board-stop-{ms}-run" for ms in STOPS_MS]
     return cases + ["noise"]
 
@@ -96,8 +98,15 @@ def child(spec: dict) -> None:
         if res["teach"]["ok"]:
             rig.set_scene(random_scene(task, np.random.default_rng(spec["seed"])))
             _say(phase="run", t=time.time())
+            streaming = []
+
+            def status(_line: str) -> None:  # called every 50 streamed steps
+                if not streaming:
+                    streaming.append(True)
+                    _say(phase="stream", t=time.time())
+
             try:
-                r = run(rig, [read_demo(demo_path)], os.path.join(out, "run.mcap"))
+                r = run(rig, [read_demo(demo_path)], os.path.join(out, "run.mcap"), status=status)
                 res["run"] = {
                     "ok": r.aborted is None,
                     "overruns": r.loop.overruns,
@@ -243,8 +252,9 @@ def run_case(name: str, seed: int, timeout_s: float = 240.0) -> dict:
                 board_pid = msg["board_pid"]
             elif stop and msg["phase"] == stop[2]:
                 pid = child_p.pid if stop[0] == "host" else board_pid
-                # a random moment well inside the phase (teach and run each last ~15 s)
-                stop_later(pid, stop[1], rng.uniform(2.0, 10.0), faults)
+                # a random moment well inside the phase (teach and run each last ~15 s, the
+                # streaming ~15 s after its first second)
+                stop_later(pid, stop[1], rng.uniform(0.5, 10.0) if stop[2] == "stream" else rng.uniform(2.0, 10.0), faults)
             elif msg["phase"] == "result":
                 result = msg["result"]
             if time.monotonic() > deadline:
@@ -261,11 +271,8 @@ def run_case(name: str, seed: int, timeout_s: float = 240.0) -> dict:
     row["demo_rec"] = readable(os.path.join(out, "demo.mcap"))
     run_path = os.path.join(out, "run.mcap")
     row["run_rec"] = readable(run_path)
-    row["cmd"] = (
-        commanded_extremes(run_path, faults[0] if faults and stop and stop[2] == "run" else None)
-        if row["run_rec"] == "whole"
-        else {}
-    )
+    in_run = bool(faults) and stop is not None and stop[2] in ("run", "stream")
+    row["cmd"] = commanded_extremes(run_path, faults[0] if in_run else None) if row["run_rec"] == "whole" else {}
     row["violations"] = verdict(row)
     return row
 
@@ -284,9 +291,9 @@ def verdict(row: dict) -> list[str]:
     stop = row["stop"]
     ended = [p for p in (teach, run) if p and not p["ok"]]
     for p in ended:
-        if "refused" in p["ended"]:
+        if p["ended"].startswith("refused:"):
             bad.append(f"refused: {p['ended']}")
-        elif not any(w in p["ended"] for w in ("stalled", "heard nothing", "got no", "left RUN", "STATE")):
+        elif not any(w in p["ended"] for w in ("stalled", "heard nothing", "got no", "left RUN", "left the run", "STATE")):
             bad.append(f"ended without saying what stalled: {p['ended'][:120]}")
     if ended:
         if row.get("mode") == "RUN" or row.get("arm_moved_mm", 0.0) > 2.0:

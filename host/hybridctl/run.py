@@ -20,7 +20,7 @@ import numpy as np
 
 from protocol import codec as C
 
-from .board import MODE_NAMES, BoardError, State
+from .board import FAULT_NAMES, MODE_NAMES, BoardError, State
 from .geometry import resample_index, slerp_at
 from .link import LinkLost
 from .loop import LoopReport, PlanClock, RateLoop
@@ -109,6 +109,26 @@ def run(
     return result
 
 
+FAULT_NOTES = {
+    "LOOP_STALL": "its control loop was held up longer than its stall_ms parameter (the board's process kept off the CPU, or a hung firmware)",
+    "SERVO_HW_ERROR": "a servo reported a hardware error",
+    "BUS_TIMEOUT": "a servo stopped answering on the bus",
+    "SERVO_CHECK": "a servo failed its check on entering a mode",
+}
+
+
+def _fault_note(board) -> str:
+    """What the board's FAULT is, from its latest STATE ('' when it is not in FAULT)."""
+    try:
+        st = board.state(timeout=0.3)
+    except (BoardError, LinkLost):
+        return ""
+    if st.mode != "FAULT":
+        return ""
+    name = FAULT_NAMES.get(st.fields["fault"], str(st.fields["fault"]))
+    return f": FAULT {name}, {FAULT_NOTES.get(name, 'see firmware/README.md')}; it stays in FAULT until cleared (CLEAR_FAULT)"
+
+
 class Executor:
     """Streams one transported plan: approach, enter RUN, stream, end safely, report."""
 
@@ -138,7 +158,13 @@ class Executor:
             self.approach()
             self.enter_run()
             self.stream()
-        except (SessionError, BoardError, LinkLost, RobotError, KeyboardInterrupt) as e:
+        except BoardError as e:  # the board refused a command: say what state it is in
+            note = _fault_note(board)
+            self.result.aborted = f"{type(e).__name__}: {e}{note}"
+            if note:
+                raise SessionError(f"the board left the run{note}") from e
+            raise
+        except (SessionError, LinkLost, RobotError, KeyboardInterrupt) as e:
             self.result.aborted = f"{type(e).__name__}: {e}"
             raise
         finally:
@@ -249,7 +275,7 @@ class Executor:
                 "The arm holds; on a busy machine see README troubleshooting."
             )
         if ev.name == "MODE":
-            return f"the board left RUN for {MODE_NAMES.get(ev.arg, ev.arg)} ({ev.describe()}); the arm holds"
+            return f"the board left RUN for {MODE_NAMES.get(ev.arg, ev.arg)} ({ev.describe()}){_fault_note(self.rig.board)}; the arm holds"
         return f"the board reported {ev.describe()} during the run; the arm holds and the tendons are off"
 
     def end_safely(self) -> None:
