@@ -1,6 +1,9 @@
 """The simulated rig's timing: 50 Hz loop jitter, pose-to-tendon skew, time to first motion.
 
-    python tools/bench_rig.py
+    python tools/bench_rig.py [--load N]
+
+With --load N, N CPU-bound processes at normal priority run beside the rig throughout (a
+busy machine: another test suite, a browser, a second rig's simulation).
 
 Teaches the stack task once on the simulated rig (emulated board under real MicroPython
 in its own process, simulated Panda, synthetic camera with detection running), then
@@ -18,7 +21,9 @@ The baseline for the skew is the naive alternative, stamping each STATE when it 
 received, measured on the same samples.
 """
 
+import argparse
 import os
+import subprocess
 import sys
 import tempfile
 
@@ -43,6 +48,19 @@ def pct(a):
 
 
 def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--load", type=int, default=0, help="CPU-bound processes to run beside the rig")
+    args = ap.parse_args()
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
+    try:
+        return bench(args.load)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+
+
+def bench(load):
     task = T.load("stack")
     with tempfile.TemporaryDirectory() as d, SimRig(task, demo_scene(task), runtime="micropython") as rig:
         dem = rig.demonstrator()
@@ -60,12 +78,15 @@ def main():
         true = zero + s.board_us  # when the board's clock read that time, on the host clock
         skew.append(abs(s.host_us - true) / 1000)
         naive.append(abs(s.received_us - true) / 1000)
-    print("bench_rig (simulated rig: board under MicroPython, simulated Panda, synthetic camera + detection)")
+    print(
+        "bench_rig (simulated rig: board under MicroPython, simulated Panda, synthetic camera + detection; %d busy processes beside it)"
+        % load
+    )
     print("  loop scheduling: %s" % tr.loop.realtime)
     print("  teach loop 50 Hz: period jitter %s ms, %d overruns" % (pct_d(tr.loop.jitter_ms), tr.loop.overruns))
     print(
-        "  run loop   50 Hz: period jitter %s ms, %d overruns in %d steps"
-        % (pct_d(r.loop.jitter_ms), r.loop.overruns, r.loop.steps)
+        "  run loop   50 Hz: period jitter %s ms, %d overruns in %d steps, %d stalls ridden out"
+        % (pct_d(r.loop.jitter_ms), r.loop.overruns, r.loop.steps, len(r.stalls))
     )
     tt = np.arange(demo.t[0], demo.t[-1], 0.02)
     x = np.column_stack([np.interp(tt, demo.t, demo.pos[:, k]) for k in range(3)])
