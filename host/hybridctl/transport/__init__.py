@@ -1,6 +1,7 @@
 """Gaussian-process transportation of a demonstration (the learning core).
 
-from hybridctl.transport import load_demo, load_keypoints, transport, preflight
+from hybridctl.demos import load_demo            # .mcap, .csv or a seed .npz
+from hybridctl.transport import load_keypoints, transport, preflight
 demo = load_demo("demo.mcap")
 res = transport(demo, load_keypoints("targets.json"))
 report = preflight.check(res)
