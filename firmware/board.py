@@ -18,6 +18,7 @@ from firmware.params import TABLE, Params, index
 from protocol import codec as C
 
 FW_VERSION = "0.1.0"
+REF_RANGE_UM = 1000000  # TENDON_REF.ref_um's range on the wire (PROTOCOL.md section 5)
 # one sync read per period: Present PWM .. Present Position (PWM, load/current, velocity, position)
 CYCLE_ADDR = models.PRESENT_PWM
 CYCLE_LEN = models.PRESENT_POSITION + 4 - CYCLE_ADDR
@@ -96,7 +97,8 @@ class Board:
         self.len_um = array("i", [0, 0])
         self.vel_um_s = array("i", [0, 0])
         self.out = array("i", [0, 0])
-        self.servo_err = bytearray(2)
+        self.servo_err = bytearray(2)  # each servo's Hardware Error Status register, as last read
+        self.alert = bytearray(2)  # the alert bit of each servo's last status packet
         self.timeouts_in_row = array("i", [0, 0])
         self.buttons = Buttons(hal.buttons, p[index("debounce_ms")] * 1000)
         self.mode = C.MODE_IDLE
@@ -226,6 +228,11 @@ class Board:
             d = (seq - self.host_seq) & 0xFFFF
             if 1 < d < 32768:
                 self.seq_gaps += d - 1
+                if self.clock.ticks_diff(now, self.last_gap_event_us) >= 1000000 or not self.gap_reported:
+                    # at most once a second: the frames missed since the last report
+                    self.event(C.EV_SEQ_GAP, 0, self.seq_gaps - self.gap_reported)
+                    self.gap_reported = self.seq_gaps
+                    self.last_gap_event_us = now
         self.host_seq = seq
         self.last_host_us = now
         self.host_seen = True
@@ -244,6 +251,10 @@ class Board:
     def on_ref(self, m, seq, now):
         if not self.reader.read_fixed(m, self.refbuf):
             return
+        for i in range(2):
+            v = self.refbuf[i]
+            if v < -REF_RANGE_UM or v > REF_RANGE_UM:
+                return  # outside the protocol's range (PROTOCOL.md section 5): rejected, not clipped
         if self.have_ref:
             d = (seq - self.last_ref_seq) & 0xFFFF
             if d == 0 or d >= 32768:
@@ -461,8 +472,9 @@ class Board:
             return C.NACK_SERVO_CHECK_FAILED, why
         self.fault = C.FAULT_NONE
         self.mode = C.MODE_IDLE
-        self.servo_err[0] = 0
-        self.servo_err[1] = 0
+        for i in range(2):
+            self.servo_err[i] = 0
+            self.alert[i] = 0
         self.event(C.EV_FAULT_CLEARED, sid, 0)
         self.event(C.EV_MODE, C.MODE_IDLE, C.MODE_FAULT)
         return 0, ""
@@ -489,7 +501,7 @@ class Board:
         for i in range(2):
             if bus.rx_ok[i]:
                 self.timeouts_in_row[i] = 0
-                self.servo_err[i] = bus.rx_err[i]
+                self.alert[i] = bus.rx_err[i] & _ALERT
                 ticks = bus.value(i, CYCLE_LEN, _CYCLE_POS, 4, True)
                 vel = bus.value(i, CYCLE_LEN, _CYCLE_VEL, 4, True)
                 d = p[_P_DIR[i]]
@@ -506,9 +518,10 @@ class Board:
             if self.timeouts_in_row[i] >= limit:
                 self.enter_fault(C.FAULT_BUS_TIMEOUT, self.ids[i], self.timeouts_in_row[i])
                 return
-            if self.servo_err[i] & _ALERT:
+            if self.alert[i]:
                 code, hw = self.bus.read(self.ids[i], _HW_ERROR, 1)
-                self.enter_fault(C.FAULT_SERVO_HW_ERROR, self.ids[i], hw if code == B.OK else 0)
+                self.servo_err[i] = hw if code == B.OK else 0
+                self.enter_fault(C.FAULT_SERVO_HW_ERROR, self.ids[i], self.servo_err[i])
                 return
 
     def update_refs(self, dt_us, now):

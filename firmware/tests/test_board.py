@@ -143,8 +143,11 @@ def test_servo_overload_faults_and_clear_restores():
     h.hal.servos.inject("overload", 2)
     stream(h, [3000, 3000], 60)
     ev = h.events(C.EV_SERVO_FAULT)
-    assert ev and ev[0].fields["arg"] == 2 and ev[0].fields["value"] & 0x20
+    assert ev and ev[0].fields["arg"] == 2 and ev[0].fields["value"] == 0x20
     assert h.board.mode == C.MODE_FAULT and h.board.fault == C.FAULT_SERVO_HW_ERROR
+    # STATE.servo_err is the Hardware Error Status register (overload = bit 5), as the event says
+    h.run_ms(40)
+    assert h.states()[-1].fields["servo_err"] == [0, 0x20]
     assert h.hal.servos.servo(1).mem[64] == 0  # torque off everywhere
     r = h.request("SET_MODE", mode=C.MODE_RUN)
     assert r.kind == "NACK" and r.fields["code"] == C.NACK_FAULT_ACTIVE
@@ -215,6 +218,27 @@ def test_time_sync_and_sequence_gaps():
     h.send("HEARTBEAT")
     h.run_ms(60)
     assert h.states()[-1].fields["seq_gaps"] == 5
+    assert [e.fields["value"] for e in h.events(C.EV_SEQ_GAP)] == [5]  # and said so
+    h.seq += 2  # two more within the second: counted, reported with the next gap a second on
+    h.send("HEARTBEAT")
+    h.run_ms(500)
+    assert h.states()[-1].fields["seq_gaps"] == 7 and len(h.events(C.EV_SEQ_GAP)) == 1
+    h.run_ms(600)
+    h.seq += 1
+    h.send("HEARTBEAT")
+    h.run_ms(60)
+    assert [e.fields["value"] for e in h.events(C.EV_SEQ_GAP)] == [5, 3]
+
+
+def test_a_reference_outside_the_protocols_range_is_rejected():
+    h = Harness()
+    run_mode(h, C.MODE_RUN)
+    stream(h, [3000, 3000], 100)
+    applied = h.board.last_ref_seq
+    h.send("TENDON_REF", ref_um=[2_000_000, 3000])  # 2 m: not a tendon length
+    h.run_ms(20)
+    st = h.states()[-1].fields
+    assert st["last_ref_seq"] == applied and st["ref_um"] == [3000, 3000]
 
 
 def test_board_clock_survives_the_30_bit_wrap():
