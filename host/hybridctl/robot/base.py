@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import slerp_at
-from ..loop import PlanClock, smoothstep
+from ..loop import PlanClock, RateLoop, smoothstep
 
 APPROACH_PERIOD_S = 0.02  # the approach streams at 50 Hz, as the executor does
 OnSent = Callable[[float, np.ndarray, np.ndarray], None]
@@ -120,18 +120,14 @@ class Robot(ABC):
         ang = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1)))))
         dur = max(float(np.linalg.norm(p1 - p0)) / speed_m_s, ang / 0.5, 0.2)
         plan = PlanClock(APPROACH_PERIOD_S, dur)
-        plan.advance(time.perf_counter())  # the plan's start: where the arm is
-        t_next = time.perf_counter()
-        while not plan.done:
-            t_next += APPROACH_PERIOD_S
-            delay = t_next - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                t_next = time.perf_counter()  # behind: from now on, not a burst to catch up
+        # paced like the run's stream (real-time priority where permitted, a short switch
+        # interval): a target computed is a target sent, not one held up by other threads
+        for _ in RateLoop(1.0 / APPROACH_PERIOD_S, "approach").run():
             s = smoothstep(plan.advance(time.perf_counter()) / dur)
             q = slerp_at(np.array([q0, q1]), np.array([0]), np.array([s]))[0]
             self._send_and_tell(p0 + (p1 - p0) * s, q, on_sent)
+            if plan.done:
+                break
         deadline = time.monotonic() + 2.0
         while float(np.linalg.norm(self.pose().pos - p1)) > settle_m and time.monotonic() < deadline:
             self._send_and_tell(p1, q1, on_sent)
