@@ -125,9 +125,13 @@ def child(spec: dict) -> None:
             res["mode"] = rig.board.state(newer_than=rig.board.state()).mode
         except (BoardError, LinkLost) as e:
             res["mode"] = f"no STATE ({e})"
-        p0 = rig.robot.pose().pos
-        time.sleep(0.3)
-        res["arm_moved_mm"] = float(np.linalg.norm(rig.robot.pose().pos - p0) * 1000)
+        try:
+            p0 = rig.robot.pose().pos
+            time.sleep(0.3)
+            res["arm_moved_mm"] = float(np.linalg.norm(rig.robot.pose().pos - p0) * 1000)
+        except RobotError as e:  # the arm stopped on a reflex: it is not moving, and that is news
+            res["arm_moved_mm"] = 0.0
+            res["arm_error"] = str(e)
     _say(phase="result", result=res)
 
 
@@ -295,6 +299,8 @@ def verdict(row: dict) -> list[str]:
             bad.append(f"refused: {p['ended']}")
         elif not any(w in p["ended"] for w in ("stalled", "heard nothing", "got no", "left RUN", "left the run", "STATE")):
             bad.append(f"ended without saying what stalled: {p['ended'][:120]}")
+    if row.get("arm_error"):
+        bad.append(f"the arm stopped on an error: {row['arm_error'][:100]}")
     if ended:
         if row.get("mode") == "RUN" or row.get("arm_moved_mm", 0.0) > 2.0:
             bad.append(f"not safe at the end: board {row.get('mode')}, arm moved {row.get('arm_moved_mm', 0):.1f} mm in 0.3 s")

@@ -56,7 +56,7 @@ class SimPanda(Robot):
         self.hand: tuple[np.ndarray, np.ndarray] | None = None
         # or the hand as a function of time (perf-counter seconds -> pos, quat); it wins
         self.hand_path: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None
-        self.max_catch_up = 250  # cycles integrated at once after a stall (0.25 s)
+        self.max_catch_up = 10000  # cycles a stall is caught up by integration (10 s); longer: settled
         self._seg = (self.pos.copy(), self.quat.copy(), self.pos.copy(), self.quat.copy(), 0.0, 0.02)  # from, to, t0, dur
         self._target = (self.pos.copy(), self.quat.copy())
         self._hist: list[Pose] = []
@@ -172,6 +172,16 @@ class SimPanda(Robot):
             self.mode = "idle"
             self.vel = np.zeros(3)
 
+    def _settle(self, t: float) -> None:
+        """Where the arm is after a long time: with the hand (teaching), at its target
+        (impedance), still. Caller holds the lock."""
+        hand = self._hand_at(t) if self.mode == "teaching" else None
+        if hand is not None:
+            self.pos, self.quat = np.array(hand[0], dtype=float), np.array(hand[1], dtype=float)
+        elif self.mode == "impedance":
+            self.pos, self.quat = self._interp(t)
+        self.vel = np.zeros(3)
+
     def _run(self) -> None:
         helper_priority()  # it stands for the robot's own controller, another machine
         t_sim = time.perf_counter()  # the end of the last simulated cycle
@@ -184,15 +194,18 @@ class SimPanda(Robot):
             # The lock is taken per cycle, so that reading the pose or sending a target
             # never waits for a whole catch-up.
             behind = int((time.perf_counter() - t_sim) / self.dt)
-            for _ in range(min(max(behind, 1), self.max_catch_up)):
+            if behind > self.max_catch_up:  # a stall beyond reason: the arm has long settled
+                with self._lock:
+                    t_sim = time.perf_counter()
+                    self._settle(t_sim)
+                behind = 1
+            for _ in range(max(behind, 1)):
                 with self._lock:
                     t_sim += self.dt
                     self._step(t_sim)
                     self._hist.append(Pose(t_sim * 1e6, self.pos.copy(), self.quat.copy()))
                     if len(self._hist) > 4:
                         del self._hist[:-4]
-            if behind > self.max_catch_up:  # a stall beyond reason: skip, do not race
-                t_sim = time.perf_counter()
             delay = t_sim + self.dt - time.perf_counter()
             # even when behind, sleep a little: at a real-time priority a thread that never
             # sleeps keeps everything below it off its core
