@@ -14,8 +14,9 @@ under MicroPython), in a child process, while this process applies the fault:
                           (what a second rig's loops and emulated board take)
     memory                a process holding 70 % of the available memory and touching it
     host-stop-MS-PHASE    the host process stopped (SIGSTOP) for MS ms at a random moment of
-                          teach, of run (detection, transport, approach or streaming), or of
-                          the run's streaming alone (stream), then continued; MS in 30, 80,
+                          teach (detection or demonstration), of the demonstration alone
+                          (teaching), of run (detection, transport, approach or streaming), or
+                          of the run's streaming alone (stream), then continued; MS in 30, 80,
                           150, 500, 2000
     board-stop-MS-run     the emulated board's process stopped the same way during the run
     noise                 bit flips (1e-4 per bit) and garbage bursts on the link, both ways
@@ -56,7 +57,7 @@ QUICK = ("host-stop-150-stream", "host-stop-500-stream")  # make test: a stall t
 
 def all_cases() -> list[str]:
     cases = ["baseline", "cpu2", "rt-neighbour", "memory"]
-    cases += [f"host-stop-{ms}-{ph}" for ph in ("teach", "run", "stream") for ms in STOPS_MS]
+    cases += [f"host-stop-{ms}-{ph}" for ph in ("teach", "teaching", "run", "stream") for ms in STOPS_MS]
     cases += [f"board-stop-{ms}-run" for ms in STOPS_MS]
     return cases + ["noise"]
 
@@ -90,8 +91,15 @@ def child(spec: dict) -> None:
         _say(phase="ready", board_pid=rig.emulator.board_pid)
         demo_path = os.path.join(out, "demo.mcap")
         _say(phase="teach", t=time.time())
+        recording = []
+
+        def teach_status(_line: str) -> None:  # called every 25 recorded steps
+            if not recording:
+                recording.append(True)
+                _say(phase="teaching", t=time.time())
+
         try:
-            tr = teach(rig, demo_path, rig.demonstrator())
+            tr = teach(rig, demo_path, rig.demonstrator(), status=teach_status)
             res["teach"] = {"ok": True, "overruns": tr.loop.overruns, "gap_ms": tr.loop.period_ms["max"]}
         except ended as e:
             res["teach"] = {"ok": False, "ended": f"{type(e).__name__}: {e}"}
@@ -258,7 +266,9 @@ def run_case(name: str, seed: int, timeout_s: float = 240.0) -> dict:
                 pid = child_p.pid if stop[0] == "host" else board_pid
                 # a random moment well inside the phase (teach and run each last ~15 s, the
                 # streaming ~15 s after its first second)
-                stop_later(pid, stop[1], rng.uniform(0.5, 10.0) if stop[2] == "stream" else rng.uniform(2.0, 10.0), faults)
+                stop_later(
+                    pid, stop[1], rng.uniform(0.5, 10.0) if stop[2] in ("stream", "teaching") else rng.uniform(2.0, 10.0), faults
+                )
             elif msg["phase"] == "result":
                 result = msg["result"]
             if time.monotonic() > deadline:
