@@ -31,7 +31,7 @@ def one_input(data: bytes) -> None:
         msgs.extend(d.feed(data[i : i + split]))
     for m in msgs:
         again = c.encode(m.kind, m.seq, m.t_us, **m.fields)
-        if again[:-1] not in data:
+        if again[1:-1] not in data:  # the frame's COBS body, between its delimiters
             raise AssertionError("false accept: %r" % (m,))
     r = c.FrameReader()
     for b in data:
