@@ -12,6 +12,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -81,10 +82,16 @@ class LibraryNoise:
     def __init__(self) -> None:
         self.count = 0
         self._lock = threading.Lock()
+        self._tmp: Any = None  # one scratch file, reused by every call
 
     @contextmanager
     def counted(self) -> Iterator[None]:
-        with self._lock, tempfile.TemporaryFile() as tmp:
+        with self._lock:
+            if self._tmp is None:
+                self._tmp = tempfile.TemporaryFile()
+            tmp = self._tmp
+            tmp.seek(0)
+            tmp.truncate()
             saved = os.dup(2)
             os.dup2(tmp.fileno(), 2)
             try:
