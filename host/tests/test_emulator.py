@@ -133,3 +133,28 @@ def test_hung_loop_is_reset_by_the_watchdog(tmp_path):
         b.close()
     finally:
         e.stop()
+
+
+def test_control_commands_are_checked_and_a_link_in_use_is_refused(tmp_path):
+    """The control socket answers a bad command with `error <why>` and keeps serving; a
+    second emulator on the same link is refused; SIGTERM leaves no link or socket behind."""
+    import signal
+
+    link = str(tmp_path / "emx")
+    p = subprocess.Popen([sys.executable, "-m", "hybridctl", "emulate", "--link", link], stdout=subprocess.PIPE, text=True)
+    try:
+        assert "linked at" in p.stdout.readline()
+        ctl = link + ".ctl"
+        assert control(ctl, "alloc_check").startswith("error the allocation check needs --runtime micropython")
+        assert control(ctl, "press 9") == "error button 9 is outside 0..3"
+        assert control(ctl, "stall -5") == "error stall -5 is outside 0..60000"
+        assert control(ctl, "inject overload 7").startswith("error no servo 7")
+        assert control(ctl, "press 1") == "ok"  # and it still serves
+        second = subprocess.run(
+            [sys.executable, "-m", "hybridctl", "emulate", "--link", link], capture_output=True, text=True, timeout=30
+        )
+        assert second.returncode == 1 and "already running" in second.stderr
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+    assert p.returncode == 0 and not os.path.lexists(link) and not os.path.exists(link + ".ctl")
