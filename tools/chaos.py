@@ -69,6 +69,18 @@ def _say(**msg) -> None:
     print("CHAOS " + json.dumps(msg), flush=True)
 
 
+def _announce_once(phase: str):
+    """A status callback that tells the harness, the first time it is called, that `phase` began."""
+    said = []
+
+    def status(_line: str) -> None:
+        if not said:
+            said.append(True)
+            _say(phase=phase, t=time.time())
+
+    return status
+
+
 def child(spec: dict) -> None:
     from hybridctl import task as T
     from hybridctl.board import BoardError
@@ -91,30 +103,16 @@ def child(spec: dict) -> None:
         _say(phase="ready", board_pid=rig.emulator.board_pid)
         demo_path = os.path.join(out, "demo.mcap")
         _say(phase="teach", t=time.time())
-        recording = []
-
-        def teach_status(_line: str) -> None:  # called every 25 recorded steps
-            if not recording:
-                recording.append(True)
-                _say(phase="teaching", t=time.time())
-
-        try:
-            tr = teach(rig, demo_path, rig.demonstrator(), status=teach_status)
+        try:  # teach's status line comes every 25 recorded steps: the demonstration has begun
+            tr = teach(rig, demo_path, rig.demonstrator(), status=_announce_once("teaching"))
             res["teach"] = {"ok": True, "overruns": tr.loop.overruns, "gap_ms": tr.loop.period_ms["max"]}
         except ended as e:
             res["teach"] = {"ok": False, "ended": f"{type(e).__name__}: {e}"}
         if res["teach"]["ok"]:
             rig.set_scene(random_scene(task, np.random.default_rng(spec["seed"])))
             _say(phase="run", t=time.time())
-            streaming = []
-
-            def status(_line: str) -> None:  # called every 50 streamed steps
-                if not streaming:
-                    streaming.append(True)
-                    _say(phase="stream", t=time.time())
-
-            try:
-                r = run(rig, [read_demo(demo_path)], os.path.join(out, "run.mcap"), status=status)
+            try:  # run's status line comes every 50 streamed steps: the streaming has begun
+                r = run(rig, [read_demo(demo_path)], os.path.join(out, "run.mcap"), status=_announce_once("stream"))
                 res["run"] = {
                     "ok": r.aborted is None,
                     "overruns": r.loop.overruns,

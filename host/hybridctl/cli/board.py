@@ -114,13 +114,22 @@ def servo_group() -> None:
     """Servo set-up through a USB adapter (U2D2), with ROBOTIS's dynamixel-sdk."""
 
 
+def _latency_advice(port: str) -> None:
+    """The FTDI latency-timer advice for this port, if it needs any (on stderr)."""
+    from ..servo_tools import latency_advice
+
+    advice = latency_advice(port)
+    if advice:
+        click.echo(advice, err=True)
+
+
 @servo_group.command("scan")
 @click.option("--port", required=True, help="the adapter's serial port, e.g. /dev/ttyUSB0")
 @click.option("--baud", "bauds", multiple=True, type=int, help="baud rates to try (default: all common ones)")
 @servo_errors
 def servo_scan(port: str, bauds: tuple[int, ...]) -> None:
     """Find servos: id, model, firmware and baud rate."""
-    from ..servo_tools import latency_advice, scan
+    from ..servo_tools import scan
 
     found = scan(port, list(bauds) or None, progress=lambda b: click.echo(f"  trying {b} baud ...", err=True))
     if not found:
@@ -129,9 +138,7 @@ def servo_scan(port: str, bauds: tuple[int, ...]) -> None:
         )
     for f in found:
         click.echo(f"id {f.id:3d}  {f.model_name:12s} (model {f.model}, firmware {f.firmware})  at {f.baud} baud")
-    advice = latency_advice(port)
-    if advice:
-        click.echo(advice, err=True)
+    _latency_advice(port)
 
 
 @servo_group.command("setup")
@@ -148,13 +155,11 @@ def servo_scan(port: str, bauds: tuple[int, ...]) -> None:
 @servo_errors
 def servo_setup(port, baud, dxl_id, new_id, new_baud, mode, pwm_limit, current_limit, shutdown, force) -> None:
     """Write the settings the tendon board expects (return delay 0, mode, limits, id, baud)."""
-    from ..servo_tools import latency_advice, setup
+    from ..servo_tools import setup
 
     for line in setup(port, baud, dxl_id, new_id, new_baud, mode, pwm_limit, current_limit, shutdown, force):
         click.echo(f"  {line}")
-    advice = latency_advice(port)
-    if advice:
-        click.echo(advice, err=True)
+    _latency_advice(port)
 
 
 @servo_group.command("info")
