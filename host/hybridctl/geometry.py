@@ -185,6 +185,27 @@ def slerp(t: np.ndarray, q: np.ndarray, t_new: np.ndarray) -> np.ndarray:
     return slerp_at(q, *resample_index(t, t_new))
 
 
+def slerp2(a, b, s: float) -> np.ndarray:
+    """The fraction s of the way from unit quaternion a to b along the shorter arc.
+
+    The one-pair case of slerp_at in scalar arithmetic: the simulated arm's 1 kHz cycle
+    calls it twice per cycle, where building arrays for slerp_at cost 100 us a call."""
+    a0, a1, a2, a3 = (float(x) for x in a)
+    b0, b1, b2, b3 = (float(x) for x in b)
+    d = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3
+    if d < 0.0:
+        b0, b1, b2, b3, d = -b0, -b1, -b2, -b3, -d
+    if d > 1.0 - 1e-12:  # angle below 1e-6 rad: the linear limit of the sines
+        wa, wb = 1.0 - s, s
+    else:
+        th = math.acos(d)
+        inv = 1.0 / math.sin(th)
+        wa, wb = math.sin((1.0 - s) * th) * inv, math.sin(s * th) * inv
+    q0, q1, q2, q3 = wa * a0 + wb * b0, wa * a1 + wb * b1, wa * a2 + wb * b2, wa * a3 + wb * b3
+    n = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    return np.array((q0 * n, q1 * n, q2 * n, q3 * n))
+
+
 def slerp_at(q: np.ndarray, i: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Slerp between q[i] and q[i+1] at fractions u; angles are computed once per segment."""
     return resample_at(np.zeros((len(q), 0)), q, i, u)[1]

@@ -66,6 +66,13 @@ def _enter_realtime(offset: int = 0) -> tuple[str, tuple[int, int, os.sched_para
     return f"SCHED_FIFO {prio}", (tid, policy, param)
 
 
+def realtime_permitted() -> bool:
+    """Whether the loops will run under SCHED_FIFO here (tried on this thread and undone)."""
+    desc, saved = _enter_realtime()
+    _leave_realtime(saved)
+    return saved is not None
+
+
 def helper_priority() -> str:
     """Call at the start of a thread that shares the interpreter with a RateLoop (board
     reader, recorder, camera hand-off, simulated arm, ...): when permitted it runs at a

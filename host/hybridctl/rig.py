@@ -17,7 +17,7 @@ import numpy as np
 from .board import BoardClient
 from .geometry import DOWN
 from .perception.camera import Camera
-from .perception.tags import DetectConfig, PerceptionError, TagDetector, keypoints_from_frames
+from .perception.tags import DetectConfig, PerceptionError, TagDetector, TagTracker, keypoints_from_frames
 from .perception.worker import DetectionProcess, WorkerConfig
 from .robot.base import Robot, SafetyLimits
 from .task import Task
@@ -54,7 +54,14 @@ class Rig:
         self.robot.move_to(self.task.look_pos, DOWN, speed_m_s=0.25)
         time.sleep(0.1)
         shots = [self.camera.grab() for _ in range(frames)]
-        return keypoints_from_frames(shots, self.camera.intr, self.detector, self.detect_config, self.ee_T_cam)
+        # the whole first frame, then crops around the tags it found: the same pixels, so
+        # the same poses (perception/tags.py, TagTracker), at a fraction of the cost (a full
+        # 640x480 detection takes 50-160 ms, a crop a few; this is on the way to the run)
+        tracker = TagTracker(self.detector, full_every=frames)
+        try:
+            return keypoints_from_frames(shots, self.camera.intr, tracker, self.detect_config, self.ee_T_cam)
+        except PerceptionError:  # a tag the first frame missed: every frame in full
+            return keypoints_from_frames(shots, self.camera.intr, self.detector, self.detect_config, self.ee_T_cam)
 
     def metadata(self) -> dict[str, dict[str, str]]:
         h = self.board.hello

@@ -78,10 +78,15 @@ class CameraStreamer:
         self.latency_ms: list[float] = []
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, name="camera", daemon=True)
+        self._streaming = threading.Event()
         self.error: BaseException | None = None
 
-    def start(self) -> CameraStreamer:
+    def start(self, wait_s: float = 120.0) -> CameraStreamer:
+        """Start the stream and return once its first frame is detected (or it failed, or
+        wait_s passed): the detection process's start-up (imports, a second of CPU idle,
+        many on a busy machine) must not eat into the demonstration it is to record."""
         self._t.start()
+        self._streaming.wait(wait_s)
         return self
 
     def stop(self) -> None:
@@ -115,6 +120,7 @@ class CameraStreamer:
                 for tag_id, position, quat in found:
                     self.rec.keypoint(self.clock.ns(t_us), tag_id, position, quat)
                 self.frames += 1
+                self._streaming.set()
                 self.detections += len(found)
                 self.latency_ms.append((now_us() - t_us) / 1000)
                 left = period - (time.perf_counter() - t0)
@@ -122,3 +128,5 @@ class CameraStreamer:
                     self._stop.wait(left)
         except BaseException as e:  # reported by the session, never silently
             self.error = e
+        finally:
+            self._streaming.set()

@@ -86,10 +86,11 @@ def teach(
         record_state(rec, clock, st)
 
     try:
+        # the camera streams before the teach begins: the demonstration is recorded whole
+        cam = CameraStreamer(rig, rec, clock, camera_hz or task.camera_hz).start()
         board.set_mode("TEACH")
         robot.teaching(True)
         board.on_state.append(on_state)
-        cam = CameraStreamer(rig, rec, clock, camera_hz or task.camera_hz).start()
         if demonstrator is not None:
             demonstrator.start()
         t_start = now_us()

@@ -53,7 +53,12 @@ def test_teach_records_three_streams_on_one_clock(taught):
     pose = rec.topic("/tool/pose")
     ref = rec.topic("/tendon/reference")
     state = rec.topic("/tendon/state")
-    assert len(rec.keypoint_topics()) == 2 and len(rec.topic("/keypoints/tag_13").t_ns) > 20
+    # the camera stream saw both tags, and its detections are on the same clock (how many
+    # depends on the machine's load: a benchmark figure, bench_rig, not asserted here)
+    assert len(rec.keypoint_topics()) == 2
+    kp = rec.topic("/keypoints/tag_13")
+    assert 3 <= len(kp.t_ns) <= res.camera_frames
+    assert kp.t_ns[0] >= 0 and kp.t_ns[-1] <= pose.t_ns[-1] + 0.5e9
     # the buttons pulled both tendons during the grasp: the references rose by centimetres
     assert ref.values[:, 0].max() > 0.01 and ref.values[:, 1].max() > 0.01
     # and the measured lengths followed
@@ -152,9 +157,12 @@ def test_ctrl_c_mid_teach_leaves_a_readable_recording(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (os.path.exists(out) and os.path.getsize(out) > 20000):
+    # a guard against a hang, not a timing requirement: on a busy machine the start-up
+    # (imports, the emulated board, the camera's detection process) takes many seconds
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and p.poll() is None and not (os.path.exists(out) and os.path.getsize(out) > 20000):
         time.sleep(0.2)
+    assert p.poll() is None and os.path.exists(out) and os.path.getsize(out) > 20000, "the teach did not start recording"
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=30)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import SEED_TASKS
-from hybridctl.geometry import matrix_to_quat, polar_quat, quat_mul, quat_to_matrix, resample_at, resample_index
+from hybridctl.geometry import matrix_to_quat, polar_quat, quat_mul, quat_to_matrix, resample_at, resample_index, slerp2
 from hybridctl.transport import (
     Demo,
     Keypoint,
@@ -401,6 +401,21 @@ def test_resample_at_against_scipy_slerp_and_interp():
     dots = np.abs(np.einsum("ij,ij->i", out_q, want))
     np.testing.assert_allclose(dots, 1.0, atol=1e-10)
     np.testing.assert_allclose(out_lin, np.column_stack([np.interp(t_new, t, lin[:, k]) for k in range(3)]), atol=1e-12)
+
+
+def test_scalar_slerp_agrees_with_scipy_on_the_shorter_arc():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        a, b = Rotation.random(2, random_state=k).as_quat()
+        if k % 5 == 0:
+            b = a + rng.normal(0, 1e-9, 4)  # (nearly) the same orientation
+            b /= np.linalg.norm(b)
+        s = rng.uniform()
+        want = Slerp([0, 1], Rotation.from_quat([a, b]))(s).as_quat()
+        got = slerp2(a, -b if k % 2 else b, s)  # the sign of b must not matter
+        assert abs(abs(float(got @ want)) - 1.0) < 1e-10 and abs(np.linalg.norm(got) - 1.0) < 1e-12
 
 
 def test_keypoints_retargeting_to_one_point_are_merged():

@@ -2,8 +2,9 @@
 
 The camera stream runs beside the 50 Hz teach and run loops. Its CPU work (detection, and
 on the simulated rig rendering) in a thread of the same process would delay the loops'
-wake-ups (BENCHMARKS.md, bench_rig); in a child process at a lower priority it takes
-neither the interpreter lock nor precedence over them.
+wake-ups (BENCHMARKS.md, bench_rig); in a child process it does not take the interpreter
+lock, and the loops' real-time priority (or, where that is not permitted, the child's
+nice 10) keeps it from delaying them.
 The child detects with a TagTracker (crops around the tags' last corners): its jobs are
 the frames of one stream.
 
@@ -26,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import Intrinsics
+from ..loop import realtime_permitted
 from .camera import Frame
 from .tags import LIBRARY_NOISE, DetectConfig, PerceptionError, TagDetector, TagTracker, keypoints_from_frames
 
@@ -60,6 +62,15 @@ def _low_priority() -> None:
         os.nice(10)
     except (AttributeError, OSError):
         pass
+
+
+def _priority_for_detection():
+    """The child's priority: where the 50 Hz loops run under SCHED_FIFO they preempt any
+    normal process the moment they wake, so the child keeps normal priority and gets its
+    fair share of a busy machine (at nice 10 beside two busy processes it got a twentieth:
+    0.7 frames/s and a teach that started seconds late). Where they cannot, it runs at
+    nice 10, so that its work does not delay their wake-ups (BENCHMARKS.md, bench_rig)."""
+    return None if realtime_permitted() else _low_priority
 
 
 def _serve(inp, out) -> None:
@@ -97,9 +108,9 @@ class DetectionProcess:
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             env=env,
-            # low priority from the first instruction: its imports (numpy, OpenCV, the
-            # detector) take a second of CPU, which must not land on the 50 Hz loop
-            preexec_fn=_low_priority,
+            # its priority from the first instruction: its imports (numpy, OpenCV, the
+            # detector) take a second of CPU
+            preexec_fn=_priority_for_detection(),
         )
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._in, self._out = self.proc.stdin, self.proc.stdout
@@ -136,7 +147,7 @@ class DetectionProcess:
         except (OSError, ValueError):
             pass
         try:
-            self.proc.wait(timeout=5)  # at nice 10 on a busy machine its exit can take seconds
+            self.proc.wait(timeout=5)  # on a busy machine its exit can take seconds
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import slerp_at
+from ..geometry import slerp2
 from ..loop import PlanClock, RateLoop, smoothstep
 
 APPROACH_PERIOD_S = 0.02  # the approach streams at 50 Hz, as the executor does
@@ -124,7 +124,7 @@ class Robot(ABC):
         # interval): a target computed is a target sent, not one held up by other threads
         for _ in RateLoop(1.0 / APPROACH_PERIOD_S, "approach").run():
             s = smoothstep(plan.advance(time.perf_counter()) / dur)
-            q = slerp_at(np.array([q0, q1]), np.array([0]), np.array([s]))[0]
+            q = slerp2(q0, q1, s)
             self._send_and_tell(p0 + (p1 - p0) * s, q, on_sent)
             if plan.done:
                 break

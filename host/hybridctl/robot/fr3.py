@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import slerp_at
+from ..geometry import slerp2
 from ..loop import helper_priority
 from .base import Pose, Robot, RobotError, SafetyLimits
 
@@ -205,7 +205,7 @@ class FR3Robot(Robot):
         assert self._seg is not None
         a_p, a_q, b_p, b_q, t0 = self._seg
         s = min(max((now - t0) / self.period, 0.0), 1.0)
-        q = slerp_at(np.array([a_q, b_q]), np.array([0]), np.array([s]))[0]
+        q = slerp2(a_q, b_q, s)
         v = (b_p - a_p) / self.period if s < 1.0 else np.zeros(3)
         return a_p + (b_p - a_p) * s, q, v
 

@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..geometry import slerp_at
+from ..geometry import slerp2
 from ..loop import helper_priority
 from ..robot.base import Pose, Robot, RobotError, SafetyLimits
 
@@ -34,11 +34,6 @@ HOME = (np.array([0.40, 0.0, 0.45]), np.array([1.0, 0.0, 0.0, 0.0]))  # tool poi
 
 def _now_us() -> float:
     return time.perf_counter() * 1e6  # the clock of the simulated cycles
-
-
-def _toward(q: np.ndarray, target: np.ndarray, a: float) -> np.ndarray:
-    """The fraction a of the way from q to target along the shorter arc."""
-    return slerp_at(np.array([q, target if np.dot(q, target) >= 0 else -target]), np.array([0]), np.array([a]))[0]
 
 
 class SimPanda(Robot):
@@ -137,34 +132,43 @@ class SimPanda(Robot):
     def _interp(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         a_p, a_q, b_p, b_q, t0, dur = self._seg
         s = min(max((now - t0) / dur, 0.0), 1.0)
-        q = slerp_at(np.array([a_q, b_q]), np.array([0]), np.array([s]))[0]
-        return a_p + (b_p - a_p) * s, q
+        return a_p + (b_p - a_p) * s, slerp2(a_q, b_q, s)
 
     def _hand_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
         path = self.hand_path
         return path(t) if path is not None else self.hand
 
     def _step(self, t: float) -> None:
-        """One control cycle of `dt` ending at time t (perf-counter seconds). Caller holds the lock."""
+        """One control cycle of `dt` ending at time t (perf-counter seconds). Caller holds the lock.
+
+        Each cycle makes new pos/vel/quat arrays (never changes them in place), so a Pose
+        can hold them without a copy. The arithmetic is on floats: with numpy on 3-vectors
+        a cycle cost 270 us, a quarter of a core at 1 kHz, and held the interpreter lock."""
+        dt = self.dt
         if self.mode == "teaching" and (hand := self._hand_at(t)) is not None:
             # the person's grip: the arm follows the hand with ~30 ms lag
             hp, hq = hand
-            a = self.dt / 0.03
-            self.vel = (hp - self.pos) * a / self.dt
-            self.pos = self.pos + (hp - self.pos) * a
-            self.quat = _toward(self.quat, hq, a)
+            a = dt / 0.03
+            p = self.pos.tolist()
+            d = [float(hp[0]) - p[0], float(hp[1]) - p[1], float(hp[2]) - p[2]]
+            v = (d[0] * a / dt, d[1] * a / dt, d[2] * a / dt)
+            self.vel = np.array(v)
+            self.pos = np.array((p[0] + d[0] * a, p[1] + d[1] * a, p[2] + d[2] * a))
+            self.quat = slerp2(self.quat, hq, a)
         elif self.mode == "impedance":
             tp, tq = self._interp(t)
-            damping = 2.0 * math.sqrt(self.k * self.mass)
-            acc = (self.k * (tp - self.pos) - damping * self.vel) / self.mass
-            self.vel = self.vel + acc * self.dt
-            self.pos = self.pos + self.vel * self.dt
+            k, m = self.k, self.mass
+            damping = 2.0 * math.sqrt(k * m)
+            p, v0, g = self.pos.tolist(), self.vel.tolist(), tp.tolist()
+            v = tuple(v0[i] + (k * (g[i] - p[i]) - damping * v0[i]) / m * dt for i in range(3))
+            self.vel = np.array(v)
+            self.pos = np.array((p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt))
             w = math.sqrt(self.k_rot / 0.05)  # rotational stiffness on ~0.05 kg m^2
-            a = min(1.0, w * self.dt)
-            self.quat = _toward(self.quat, tq, a)
+            self.quat = slerp2(self.quat, tq, min(1.0, w * dt))
         else:
+            v = (0.0, 0.0, 0.0)
             self.vel = np.zeros(3)
-        speed = float(np.linalg.norm(self.vel))
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
         if speed > 1.7:
             self.error = RobotError(
                 f"cartesian velocity reflex: {speed:.2f} m/s above 1.7 m/s; the arm stopped. Slow the trajectory down (--speed)."
@@ -203,7 +207,7 @@ class SimPanda(Robot):
                 with self._lock:
                     t_sim += self.dt
                     self._step(t_sim)
-                    self._hist.append(Pose(t_sim * 1e6, self.pos.copy(), self.quat.copy()))
+                    self._hist.append(Pose(t_sim * 1e6, self.pos, self.quat))  # _step makes new arrays
                     if len(self._hist) > 4:
                         del self._hist[:-4]
             delay = t_sim + self.dt - time.perf_counter()
