@@ -91,6 +91,10 @@ class Board:
         self.sv = array("i", [0] * C.fixed_count("STATE"))
         self.ids = bytearray(2)
         self.goals = array("i", [0, 0])
+        # each servo's own limit on the goal (PWM Limit or Current Limit, read when torque goes
+        # on): a SYNC_WRITE goal beyond it is refused with Data Limit Error and, having no
+        # status packet, silently: the servo would keep its last goal
+        self.goal_cap = array("i", [0, 0])
         self.models = [0, 0]
         self.ref_nm = array("i", [0, 0])  # references, nanometres (sub-um ramp steps)
         self.ref_rate = array("i", [0, 0])  # um/s
@@ -388,6 +392,10 @@ class Board:
                 return False, sid, "servo %d refused Return Delay Time 0" % sid
             if bus.write(sid, models.OPERATING_MODE, mode, 1) != B.OK:
                 return False, sid, "servo %d refused operating mode %d" % (sid, mode)
+            code, cap = bus.read(sid, models.CURRENT_LIMIT if out_current else models.PWM_LIMIT, 2)
+            if code != B.OK:
+                return False, sid, "servo %d: reading its %s limit failed" % (sid, "current" if out_current else "PWM")
+            self.goal_cap[i] = cap
             if bus.write(sid, self.goal_addr, 0, 2) != B.OK:
                 return False, sid, "servo %d refused a zero goal" % sid
             if bus.write(sid, _TORQUE, 1, 1) != B.OK:
@@ -582,7 +590,10 @@ class Board:
         kd = p[_P_KD]
         limit = p[_P_LIMIT]
         for i in range(2):
-            u = control.pd(self.ref_nm[i] // 1000, self.len_um[i], self.ref_rate[i], self.vel_um_s[i], kp, kd, limit)
+            cap = self.goal_cap[i]
+            u = control.pd(
+                self.ref_nm[i] // 1000, self.len_um[i], self.ref_rate[i], self.vel_um_s[i], kp, kd, limit if limit < cap else cap
+            )
             self.out[i] = u
             self.goals[i] = u * p[_P_DIR[i]]
         self.bus.sync_write(self.goal_addr, 2, self.ids, self.goals, 2)

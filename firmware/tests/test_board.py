@@ -56,6 +56,22 @@ def test_step_response_settles_without_integrator_drift():
     assert max(late) - min(late) <= 20, late
 
 
+def test_goals_stay_within_each_servos_own_limit():
+    # a servo whose PWM Limit is below out_limit would refuse (Data Limit Error, unseen in
+    # a SYNC_WRITE) every larger goal and keep its last one: the board caps at the servo's
+    h = Harness()
+    servo = h.hal.servos.servo(1)
+    servo._set("pwm_limit", 200)
+    assert h.board.params.v[index("out_limit")] > 200
+    run_mode(h, C.MODE_RUN)
+    goals = []
+    for _ in range(20):
+        h.send("TENDON_REF", ref_um=[20000, 0])  # far away: the PD saturates
+        h.run_ms(20)
+        goals.append(servo.get("goal_pwm"))
+    assert max(abs(g) for g in goals) == 200  # saturated at the servo's limit, and applied
+
+
 def test_identical_references_give_identical_trajectories():
     def one():
         h = Harness()

@@ -149,7 +149,22 @@ class SimServo:
                 return ERR_RANGE
             if name.startswith("goal_") and self.watchdog_tripped:
                 return ERR_RANGE  # e-manual, Bus Watchdog: goal writes fail until it is cleared
+            # e-manual, protocol2 Status Packet: Data Limit Error (6) for a value outside a
+            # limit register; Data Range Error (4), above, outside the item's own range.
+            # mx-28-2, Goal Position(116): in Position Control Mode its values are
+            # Min Position Limit(52) ~ Max Position Limit(48); in the extended modes the
+            # item's range (+-1,048,575). Goal PWM/Velocity/Current: +-their limit items.
             if name == "goal_pwm" and abs(v) > self.get("pwm_limit"):
+                return ERR_LIMIT
+            if name == "goal_velocity" and abs(v) > self.get("velocity_limit"):
+                return ERR_LIMIT
+            if name == "goal_current" and abs(v) > self.get("current_limit"):
+                return ERR_LIMIT
+            if (
+                name == "goal_position"
+                and self.get("operating_mode") == models.MODE_POSITION
+                and not self.get("min_position_limit") <= v <= self.get("max_position_limit")
+            ):
                 return ERR_LIMIT
             if name == "torque_enable" and v and self.get("hardware_error_status") & self.get("shutdown"):
                 return ERR_RESULT

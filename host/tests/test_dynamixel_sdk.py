@@ -48,6 +48,30 @@ def test_read_write_and_range_error(rig):
     assert err & 0x7F == 7
 
 
+def test_goal_outside_a_limit_register_is_a_data_limit_error(rig):
+    # e-manual (protocol2 Status Packet; mx-28-2 Goal Position(116), Goal Velocity(104)):
+    # a value inside the item's range but outside its limit register is refused with Data
+    # Limit Error and not applied; outside the item's own range it is Data Range Error
+    bus, port, ph = rig
+    assert ph.read1ByteTxRx(port, 1, 11)[0] == 3  # Position Control Mode (the default)
+    before = ph.read4ByteTxRx(port, 1, 116)[0]
+    assert ph.write4ByteTxRx(port, 1, 116, 100000) == (COMM_SUCCESS, 6)  # above Max Position Limit 4095
+    assert ph.write4ByteTxRx(port, 1, 116, -1) == (COMM_SUCCESS, 6)  # below Min Position Limit 0
+    assert ph.read4ByteTxRx(port, 1, 116)[0] == before  # not applied
+    assert ph.write4ByteTxRx(port, 1, 52, 1000) == (COMM_SUCCESS, 0)  # a narrower window
+    assert ph.write4ByteTxRx(port, 1, 116, 999) == (COMM_SUCCESS, 6)
+    assert ph.write4ByteTxRx(port, 1, 116, 1000) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 1, 11, 4) == (COMM_SUCCESS, 0)  # Extended Position Control Mode
+    assert ph.write4ByteTxRx(port, 1, 116, 100000) == (COMM_SUCCESS, 0)  # multi-turn: in range
+    assert ph.write4ByteTxRx(port, 1, 116, 2_000_000) == (COMM_SUCCESS, 4)  # beyond +-1,048,575
+    assert ph.write4ByteTxRx(port, 1, 104, 231) == (COMM_SUCCESS, 6)  # Goal Velocity > Velocity Limit 230
+    assert ph.write4ByteTxRx(port, 1, 104, -230) == (COMM_SUCCESS, 0)
+    # the XM430 (model 1020) has current: Goal Current beyond its Current Limit
+    assert ph.write2ByteTxRx(port, 5, 38, 500) == (COMM_SUCCESS, 0)
+    assert ph.write2ByteTxRx(port, 5, 102, 501) == (COMM_SUCCESS, 6)
+    assert ph.write2ByteTxRx(port, 5, 102, (-500) & 0xFFFF) == (COMM_SUCCESS, 0)
+
+
 def test_position_mode_motion(rig):
     bus, port, ph = rig
     start, _, _ = ph.read4ByteTxRx(port, 1, 132)
