@@ -224,6 +224,8 @@ class Board:
             m = reader.push(buf[i])
             if m:
                 self.on_frame(m, now)
+            elif reader.refused:
+                self.refuse(reader.refused, reader.refused_len)
 
     def on_frame(self, m, now):
         r = self.reader
@@ -240,17 +242,33 @@ class Board:
         self.host_seq = seq
         self.last_host_us = now
         self.host_seen = True
-        if self.host_silent:
-            self.host_silent = False
-            self.flags &= ~C.FLAG_HOST_WATCHDOG
+        # the host is back; FLAG_HOST_WATCHDOG stays set (as FLAG_REF_WATCHDOG does) until
+        # the next SET_MODE, so that the first STATE it gets says why the board is in HOLD
+        self.host_silent = False
         kind = r.kind()
         if kind == C.K_TENDON_REF:
             self.on_ref(m, seq, now)
             return
         msg = r.message(m)
         if msg is None:
+            self.refuse(C.NACK_BAD_LENGTH, m - C.HEADER_SIZE - C.CRC_SIZE)
             return
         self.on_config(msg, now)
+
+    def refuse(self, code, length):
+        """NACK a frame that arrived whole (good CRC) but cannot be taken: a payload whose
+        length does not fit its kind (BAD_LENGTH, detail = the length received) or a kind
+        this protocol version does not have (NOT_SUPPORTED, detail = the kind). The host
+        sees each one, and which of its frames it was."""
+        r = self.reader
+        kind = r.kind()
+        if code == C.NACK_BAD_LENGTH:
+            text = "payload of %d bytes does not fit kind 0x%02x" % (length, kind)
+            detail = length
+        else:
+            text = "no message kind 0x%02x in protocol version %d" % (kind, C.VERSION)
+            detail = kind
+        self.send("NACK", of_kind=kind, of_seq=r.seq(), code=code, detail=detail, text=text)
 
     def on_ref(self, m, seq, now):
         if not self.reader.read_fixed(m, self.refbuf):
@@ -305,11 +323,11 @@ class Board:
             return
         if k == C.K_HEARTBEAT:
             return
-        if k == C.K_TIME_SYNC_REQ:
-            self.send("TIME_SYNC_REPLY", req_id=f["req_id"], rx_us=self.rx_us)
-            return
         if not self.schema_ok:
             self.nack(msg, C.NACK_SCHEMA_MISMATCH, 0, "schema mismatch: flash firmware built from the host's protocol")
+            return
+        if k == C.K_TIME_SYNC_REQ:
+            self.send("TIME_SYNC_REPLY", req_id=f["req_id"], rx_us=self.rx_us)
             return
         if k == C.K_SET_MODE:
             code, text = self.set_mode(f["mode"], now)

@@ -656,6 +656,10 @@ class FrameReader:
         self.length_errors = 0
         self.unknown_kind = 0
         self.version_errors = 0
+        # after push() returned 0 for a frame whose CRC was good: why it was refused
+        # (NACK_BAD_LENGTH or NACK_NOT_SUPPORTED; kind and seq are still in buf), else 0
+        self.refused = 0
+        self.refused_len = 0  # that frame's payload length
 
     def push(self, b):
         if b:
@@ -667,6 +671,7 @@ class FrameReader:
             return 0
         n = self.n
         self.n = 0
+        self.refused = 0
         if self.over:
             self.over = False
             self.length_errors += 1
@@ -687,10 +692,14 @@ class FrameReader:
             return 0
         if not _KNOWN[kid]:
             self.unknown_kind += 1
+            self.refused = NACK_NOT_SUPPORTED
+            self.refused_len = m - HEADER_SIZE - CRC_SIZE
             return 0
         size = _SIZES[kid]
         if size != 0xFF and m - HEADER_SIZE - CRC_SIZE != size:
             self.length_errors += 1
+            self.refused = NACK_BAD_LENGTH
+            self.refused_len = m - HEADER_SIZE - CRC_SIZE
             return 0
         self.frames += 1
         return m

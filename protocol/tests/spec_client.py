@@ -78,8 +78,12 @@ class SpecCodec:
 
     def encode(self, kind, seq, t_us, **fields):
         kid, layout = self.by_name[kind]
-        payload = b"".join(self._pack(t, fields[f]) for f, t in layout)
-        raw = struct.pack("<BBHI", 1, kid, seq, t_us) + payload
+        return self.frame(kid, seq, t_us, b"".join(self._pack(t, fields[f]) for f, t in layout))
+
+    @staticmethod
+    def frame(kid, seq, t_us, payload, version=1):
+        """Any kind id and payload, framed as section 1 says (for frames the board must refuse)."""
+        raw = struct.pack("<BBHI", version, kid, seq, t_us) + payload
         raw += struct.pack("<H", crc16(raw))
         return b"\x00" + cobs_encode(raw) + b"\x00"  # section 1: a delimiter before and after
 
