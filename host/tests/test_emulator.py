@@ -97,7 +97,7 @@ def test_emulate_command_serves_a_link(tmp_path):
         b.close()
     finally:
         p.send_signal(2)
-        p.wait(timeout=10)
+        p.wait(timeout=120)  # a hang guard: on a busy machine the exit takes seconds
     assert not os.path.exists(link)
 
 
@@ -106,7 +106,10 @@ def test_garbage_on_the_line_is_survived(emu):
     try:
         os.write(emu.master, b"\x00garbage\x01\x02\x03\xff" * 50 + b"\x00")  # noise towards the host
         b.link.write(os.urandom(500) + b"\x00")  # noise towards the board
-        before = b.state().fields["crc_errors"]
+        # the board reads in order: once it answers a command it has counted the noise,
+        # and a STATE newer than the one current now was sent after that answer
+        b.get_param("ref_timeout_ms")
+        before = b.state(newer_than=b.state()).fields["crc_errors"]
         raw = bytearray(C.encode_raw("HEARTBEAT", 1, 0))
         raw[-1] ^= 0x01  # a frame whose CRC is wrong: framed right, so the board counts it
         b.link.write(b"\x00" + C.cobs_encode(bytes(raw)) + b"\x00")
@@ -151,10 +154,10 @@ def test_control_commands_are_checked_and_a_link_in_use_is_refused(tmp_path):
         assert control(ctl, "inject overload 7").startswith("error no servo 7")
         assert control(ctl, "press 1") == "ok"  # and it still serves
         second = subprocess.run(
-            [sys.executable, "-m", "hybridctl", "emulate", "--link", link], capture_output=True, text=True, timeout=30
+            [sys.executable, "-m", "hybridctl", "emulate", "--link", link], capture_output=True, text=True, timeout=300
         )
         assert second.returncode == 1 and "already running" in second.stderr
     finally:
         p.send_signal(signal.SIGTERM)
-        p.wait(timeout=10)
+        p.wait(timeout=120)  # a hang guard
     assert p.returncode == 0 and not os.path.lexists(link) and not os.path.exists(link + ".ctl")

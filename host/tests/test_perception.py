@@ -222,7 +222,7 @@ def test_intrinsics_in_pyrealsense2_names():
 # --- the command line ---------------------------------------------------------------------
 
 
-def _cli(*args, cwd=None, timeout=120):
+def _cli(*args, cwd=None, timeout=600):  # hang guards, not timing: a busy machine is slow
     return subprocess.run([sys.executable, "-m", "hybridctl", *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
 
 
@@ -279,12 +279,12 @@ def test_commands_without_a_camera_say_so_and_fail(tmp_path):
 
 def test_calibrate_cli_on_the_simulated_rig_then_check(tmp_path):
     out = str(tmp_path / "he.json")
-    r = _cli("calibrate", "--sim", "--poses", "8", "--frames", "2", "-o", out, timeout=200)
+    r = _cli("calibrate", "--sim", "--poses", "8", "--frames", "2", "-o", out, timeout=600)
     assert r.returncode == 0, r.stderr
     d = json.load(open(out))
     assert d["simulated_error_mm"] <= 1.0 and d["simulated_error_deg"] <= 0.2
     assert d["camera_serial"] and d["poses"] == 8
-    r = _cli("calibrate", "--sim", "--poses", "3", "--frames", "2", "--seed", "7", "--check", out, timeout=200)
+    r = _cli("calibrate", "--sim", "--poses", "3", "--frames", "2", "--seed", "7", "--check", out, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "stays within" in r.stdout
 
@@ -335,7 +335,7 @@ def test_detectors_can_be_created_and_destroyed_without_heap_corruption():
         "print('ok')\n"
     )
     r = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env={**os.environ, "MALLOC_CHECK_": "3"}
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env={**os.environ, "MALLOC_CHECK_": "3"}
     )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-500:]
 

@@ -92,7 +92,7 @@ def test_interrupted_recording_still_reads(tmp_path, sig):
     time.sleep(2.5)
     killed_at = time.time_ns()
     proc.send_signal(sig)
-    proc.wait(timeout=10)
+    proc.wait(timeout=120)  # a hang guard
     rec = read_recording(str(p))
     t = rec.topic("/tool/pose").t_ns
     assert rec.complete == (sig == signal.SIGINT)

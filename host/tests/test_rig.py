@@ -157,15 +157,25 @@ def test_ctrl_c_mid_teach_leaves_a_readable_recording(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    # a guard against a hang, not a timing requirement: on a busy machine the start-up
-    # (imports, the emulated board, the camera's detection process) takes many seconds
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and p.poll() is None and not (os.path.exists(out) and os.path.getsize(out) > 20000):
-        time.sleep(0.2)
-    assert p.poll() is None and os.path.exists(out) and os.path.getsize(out) > 20000, "the teach did not start recording"
+    # interrupted once the teach is under way (its first status line, after 0.5 s of
+    # recording), however long the start-up took on a busy machine (300 s: a hang guard)
+    lines: list[str] = []
+    started = threading.Event()
+
+    def read_err():
+        for line in p.stderr:
+            lines.append(line)
+            if line.startswith("teach "):
+                started.set()
+
+    reader = threading.Thread(target=read_err, daemon=True)
+    reader.start()
+    assert started.wait(300), "the teach did not start: " + "".join(lines)[-2000:]
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=30)
+    p.wait(timeout=120)
+    reader.join(timeout=30)
+    err = "".join(lines)
     assert p.returncode == 130, err[-2000:]
     assert "finalised" in err
     rec = read_recording(out)
@@ -218,9 +228,6 @@ def test_loop_real_time_priority_is_reported_and_optional(monkeypatch):
         pass
     assert "off" in loop.report().realtime
     monkeypatch.setenv("HYBRIDCTL_RT_PRIORITY", "5")
-    import os
-    import threading
-
     tid = threading.get_native_id()
     try:  # what this machine permits decides which report is right
         os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(5))

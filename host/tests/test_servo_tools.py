@@ -74,6 +74,6 @@ def test_sim_servos_command_serves_until_interrupted(tmp_path):
         assert [(f.id, f.model) for f in found] == [(3, 311), (4, 311)]
     finally:
         proc.send_signal(2)
-        proc.wait(timeout=10)
+        proc.wait(timeout=120)  # a hang guard: on a busy machine the exit takes seconds
     time.sleep(0.1)
     assert proc.returncode == 0 and not os.path.exists(link)
