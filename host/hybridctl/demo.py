@@ -2,8 +2,9 @@
 
 Per run it measures the error at the contact phase: where the tool actually was, at the
 moment the demonstration touched an object, against where that contact belongs in the
-new scene (the object's true position plus the demonstrated offset in the object's
-frame). The soft arm's compliance would absorb errors of a centimetre or two; the
+new scene (the object's true position plus the demonstrated offset: in the world frame
+for objects placed one by one, turned with the layout in a rigid scene; sim/scene.py,
+step_target). The soft arm's compliance would absorb errors of a centimetre or two; the
 tolerance is the task's [sim] tolerance_m.
 """
 
@@ -19,14 +20,13 @@ import numpy as np
 
 from .board import BoardError
 from .demos import read_demo
-from .geometry import rot_z
 from .link import LinkLost
 from .plot import plot_recording
 from .robot.base import RobotError
 from .run import RunRefused, run
 from .session import SessionError
 from .sim.rig import SimRig
-from .sim.scene import TABLE_Z, demo_scene, random_scene
+from .sim.scene import demo_scene, random_scene, step_target
 from .task import Task
 from .teach import teach
 from .transport.plot import plot_transport
@@ -54,12 +54,7 @@ def contact_errors(task: Task, teach_res, rows_actual: np.ndarray, t_exec: np.nd
         # the step that streamed that moment of the plan (plan time is demo time / speed)
         k = int(np.searchsorted(t_exec, t_demo / speed))
         k = min(max(k, 0), len(rows_actual) - 1)
-        tid = task.tag_by_name(st.at).tag_id if st.at else None
-        if tid is None:
-            ideal = st.offset
-        else:
-            x, y, yaw = scene.objects[tid]
-            ideal = np.array([x, y, TABLE_Z]) + rot_z(yaw) @ st.offset
+        ideal = step_target(task, scene, st)
         out.append(float(np.linalg.norm(rows_actual[k] - ideal) * 1000))
     return out
 
@@ -125,7 +120,13 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
     ok = bool(errs) and max(errs) <= task.sim_tolerance_m * 1000 and r.aborted is None
     notable = [e for e in r.events if not e.startswith("MODE(")]
     if plots:
-        plot_transport(d, r.transport, os.path.join(out_dir, f"{task.name}-run{index}.png"), title=f"{task.name} run {index}")
+        plot_transport(
+            d,
+            r.transport,
+            os.path.join(out_dir, f"{task.name}-run{index}.png"),
+            title=f"{task.name} run {index}",
+            joints=r.preflight.joints if r.preflight is not None else None,
+        )
     return RunRow(
         index,
         scene.to_json(),

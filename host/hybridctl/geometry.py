@@ -121,6 +121,27 @@ def polar_rotation(F: np.ndarray, max_iter: int = 30) -> np.ndarray:
     return U @ Vt
 
 
+def nearest_rotation_quat(F: np.ndarray) -> np.ndarray:
+    """The quaternion (N, 4) of the proper rotation nearest to each F (N, 3, 3), also where
+    det F <= 0: there the orthogonal polar factor is a reflection, and the nearest rotation
+    is U diag(1, 1, -1) V^T of the SVD (the Kabsch fix). That is the rotation the method's
+    reference implementation commands on a folded map (numpy-quaternion's
+    from_rotation_matrix(nonorthogonal=True), Bar-Itzhack's method, maximises trace(R^T F)).
+    Where det F > 0 it equals polar_quat."""
+    F = np.asarray(F, dtype=float)
+    det = det3(F)
+    good = det > 0
+    if good.all():
+        return polar_quat(F)
+    out = np.empty((len(F), 4))
+    if good.any():
+        out[good] = polar_quat(F[good])
+    U, _, Vt = np.linalg.svd(F[~good])
+    U[:, :, 2] *= np.sign(np.linalg.det(U @ Vt))[:, None]
+    out[~good] = matrix_to_quat(U @ Vt)
+    return out
+
+
 def polar_quat(F: np.ndarray) -> np.ndarray:
     """The quaternion (N, 4) of the rotation nearest to each F (N, 3, 3).
 

@@ -27,6 +27,7 @@ from .loop import LoopReport, PlanClock, RateLoop
 from .recording import Recorder
 from .rig import Rig
 from .robot.base import RobotError
+from .robot.model import PANDA, ArmModel
 from .session import CameraStreamer, Clock, SessionError, now_us, record_board_events, record_state
 from .task import Task
 from .transport import Options, TransportError, preflight, transport
@@ -61,14 +62,15 @@ class RunRefused(SessionError):
 
 
 def plan(
-    task: Task, demos: list[Demo], targets: list[Keypoint], speed: float | None = None
+    task: Task, demos: list[Demo], targets: list[Keypoint], speed: float | None = None, arm: ArmModel = PANDA
 ) -> tuple[Demo, Result, preflight.Report, float]:
-    """Transport the best-fitting demonstration onto the targets and check it: (demo, plan,
-    preflight report, transport milliseconds)."""
+    """Transport the best-fitting demonstration onto the targets and check it for `arm`:
+    (demo, plan, preflight report, transport milliseconds)."""
     opts = Options(
         linear=cast(Any, task.linear),
         keep_z=task.keep_z,
         offset_frame=cast(Any, task.offset_frame),
+        orientation=cast(Any, task.orientation),
         speed=speed or task.speed,
         rate=task.rate_hz,
     )
@@ -80,7 +82,8 @@ def plan(
         raise SessionError(f"transport failed: {e}") from None
     t_ms = (time.perf_counter() - t0) * 1e3
     ws = preflight.Workspace(task.workspace_low, task.workspace_high)
-    rep = preflight.check(res, ws, preflight.Limits(sigma_contact_m=task.sigma_contact_m), speed=opts.speed)
+    ctl = preflight.Controller(arm, task.stiffness_trans, task.stiffness_rot, task.tcp_m)
+    rep = preflight.check(res, ws, preflight.Limits(sigma_contact_m=task.sigma_contact_m), speed=opts.speed, controller=ctl)
     return demo, res, rep, t_ms
 
 
@@ -94,7 +97,7 @@ def run(
 ) -> RunResult:
     t_run0 = time.perf_counter()
     targets = rig.look_and_detect()
-    demo, res, rep, t_ms = plan(rig.task, demos, targets, speed)
+    demo, res, rep, t_ms = plan(rig.task, demos, targets, speed, rig.robot.model)
     result = RunResult(out, targets, res, rep, t_transport_ms=t_ms)
     if not rep.ok:
         raise RunRefused("the transported trajectory fails preflight:\n" + rep.summary(), result)

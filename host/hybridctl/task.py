@@ -71,6 +71,7 @@ class Task:
     table_z: float | None = None  # the table's height in the base frame: tags lie on it (a size check)
     linear: str = "auto"
     offset_frame: str = "linear"
+    orientation: str = "jacobian"
     keep_z: bool = True
     sigma_contact_m: float = 0.05
     sim_scene: dict[int, np.ndarray] = field(default_factory=dict)
@@ -191,13 +192,16 @@ def load(path_or_name: str) -> Task:
     task.camera_hz = _num(ex, "camera_hz", f"{path} [execution]", 50.0, 1.0, 90.0)  # a D405 streams up to 90 fps
     task.look_pos = _vec(ex, "look_pos", 3, f"{path} [execution]", [0.45, 0.0, 0.55])
     t = d.get("transport", {})
-    _known(t, {"linear", "offset_frame", "keep_z"}, f"{path} [transport]")
+    _known(t, {"linear", "offset_frame", "orientation", "keep_z"}, f"{path} [transport]")
     task.linear = t.get("linear", "auto")
     if task.linear not in ("auto", "rotation", "yaw", "translation"):
         raise TaskError(f"{path} [transport].linear = {task.linear!r}: use auto, rotation, yaw or translation")
     task.offset_frame = t.get("offset_frame", "linear")
     if task.offset_frame not in ("world", "linear", "tag"):
         raise TaskError(f"{path} [transport].offset_frame = {task.offset_frame!r}: use world, linear or tag")
+    task.orientation = t.get("orientation", "jacobian")
+    if task.orientation not in ("jacobian", "rigid"):
+        raise TaskError(f"{path} [transport].orientation = {task.orientation!r}: use jacobian or rigid")
     task.keep_z = bool(t.get("keep_z", True))
     p = d.get("preflight", {})
     _known(p, {"sigma_contact_m"}, f"{path} [preflight]")

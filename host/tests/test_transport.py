@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 import warnings
@@ -209,12 +210,30 @@ def test_tag_frame_offsets_rotate_the_approach():
     np.testing.assert_allclose(tag.target_points[0] - kp.position, R @ off, atol=1e-12)
 
 
-def test_fold_over_is_refused_naming_the_keypoints():
+def test_a_folded_map_gives_the_nearest_proper_rotation_and_says_so():
+    # swapped targets with a translation-only linear part: the GP must swap two points, and
+    # the map folds between them. The path is still smooth; the orientation is the proper
+    # rotation nearest to the Jacobian everywhere, in the fold too (what the reference
+    # implementation commands); with orientation = "rigid" (round objects) the map turns none
+    from scipy.spatial.transform import Rotation
+
     demo = synthetic_demo(6, k=2)
     a, b = demo.source
     swapped = [Keypoint(a.tag_id, b.position, a.orientation_xyzw), Keypoint(b.tag_id, a.position, b.orientation_xyzw)]
-    with pytest.raises(TransportError, match=r"folds over.*tag 1[01]"):
-        transport(demo, swapped, Options(linear="translation"))
+    res = transport(demo, swapped, Options(linear="translation"))
+    assert res.det_min <= 0
+    assert any(re.search(r"folds over.*tag 1[01]", n) for n in res.notes), res.notes
+    _, J = res.gp.predict(res.linear(demo.pos), jacobian=True)[:2]
+    F = J + np.eye(3)[None]
+    folded = np.nonzero(np.linalg.det(F) <= 0)[0]
+    assert len(folded)
+    qd = demo.quat / np.linalg.norm(demo.quat, axis=1, keepdims=True)
+    turn = Rotation.from_quat(res.demo_quat) * Rotation.from_quat(qd).inv()  # what the map added
+    for i in list(folded[:: max(1, len(folded) // 10)]) + list(range(0, len(F), 50)):
+        want, _ = Rotation.align_vectors(F[i].T, np.eye(3))  # the nearest rotation, by scipy's Kabsch
+        assert (turn[i].inv() * want).magnitude() < 1e-6, i
+    flat = transport(demo, swapped, Options(linear="translation", orientation="rigid"))
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", flat.demo_quat, qd)), 1.0, atol=1e-12)
 
 
 def test_missing_target_tag_is_named():
@@ -433,3 +452,78 @@ def test_keypoints_retargeting_to_one_point_are_merged():
     want = (mid - c) @ R.T + c + [0.05, 0.02, 0.0]
     got = res.map(mid[None])[0]
     assert np.linalg.norm(got - want) < 1e-3  # a rigid scene motion moves the shared point rigidly
+
+
+# ---- preflight against the arm: its motion, its kinematics, its limits -----------------
+
+
+def test_the_chain_has_the_published_ready_pose():
+    # Franka's ready configuration puts the flange at (0.307, 0, 0.590), pointing down
+    # (with the Franka Hand's 0.1034 m: the familiar 0.487 m)
+    from hybridctl.robot import model as M
+
+    p, R = M.fk(M.Q_READY, np.zeros(3))
+    np.testing.assert_allclose(p, [0.3069, 0.0, 0.5903], atol=2e-4)
+    np.testing.assert_allclose(R[:, 2], [0.0, 0.0, -1.0], atol=1e-9)
+    q = M.Q_READY + 0.3
+    p, R, J = M.jacobian(q, np.array([0.0, 0.0, 0.28]))
+    for i in range(7):  # the geometric Jacobian against finite differences
+        dq = np.zeros(7)
+        dq[i] = 1e-7
+        p2, R2 = M.fk(q + dq, np.array([0.0, 0.0, 0.28]))
+        np.testing.assert_allclose((p2 - p) / 1e-7, J[:3, i], atol=1e-5)
+
+
+def _straight(n=400, rate=50.0, start=(0.45, -0.1, 0.3), end=(0.45, 0.1, 0.3), yaw_deg=0.0):
+    s = np.linspace(0, 1, n)
+    s = s * s * (3 - 2 * s)
+    pos = np.array(start) + np.outer(s, np.array(end) - np.array(start))
+    base = rot([1, 0, 0], np.pi)  # tool down
+    quat = matrix_to_quat(np.array([rot_z(np.radians(yaw_deg) * si) @ base for si in s]))
+    tags = [Keypoint(10, pos[n // 3] + [0.0, 0.0, -0.05]), Keypoint(11, pos[2 * n // 3] + [0.0, 0.0, -0.05])]
+    return Demo(np.arange(n) / rate, pos, quat, np.zeros((n, 2)), tags, "straight")
+
+
+def _by_check(rep):
+    return {f.check: f for f in rep.findings}
+
+
+def test_a_turn_past_joint_7s_stop_is_refused_naming_the_joint():
+    ok = preflight.check(transport(_straight(yaw_deg=90.0), _straight().source))
+    assert ok.ok, ok.summary()
+    rep = preflight.check(transport(_straight(yaw_deg=340.0), _straight().source))
+    f = _by_check(rep)["joint_limits"]
+    assert not f.ok and "joint 7" in f.message and "beyond" in f.message, f.message
+    assert rep.joints is not None and rep.joints.q.shape[1] == 7
+
+
+def test_an_unreachable_pose_is_refused_with_its_distance():
+    far = _straight(end=(1.05, 0.1, 0.3))
+    rep = preflight.check(transport(far, far.source))
+    f = _by_check(rep)["reach"]
+    assert not f.ok and "from the shoulder" in f.message, f.message
+
+
+def test_the_arm_motion_is_the_impedance_response():
+    # a 5 cm step in the reference: the arm gets there critically damped (no overshoot)
+    # in about 5/omega, omega = sqrt(k/m) = 18 rad/s
+    t = np.arange(50) / 50.0
+    pos = np.where(t[:, None] < 0.1, 0.0, 1.0) * [0.05, 0.0, 0.0] + [0.45, 0.0, 0.3]
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (50, 1))
+    tm, x, _q = preflight.arm_motion(t, pos, quat, preflight.Controller())
+    assert x[:, 0].max() <= 0.5 + 1e-9 and abs(x[-1, 0] - 0.5) < 1e-4
+    assert abs(x[np.searchsorted(tm, 0.12 + 5 / 18.26), 0] - 0.5) < 0.05 * 0.05
+
+
+def test_preflight_judges_the_motion_not_the_corners_of_a_resampled_recording(seed_dir):
+    # stack_two, recorded at 20 Hz and run at 50 Hz: the reference is piecewise linear, and
+    # differentiating it gives a rotational acceleration spike at sample 764 (24-30 rad/s^2
+    # with the authors' settings) that the arm, following through its impedance, never makes
+    demo = load_demo(os.path.join(seed_dir, "stack_two", "demo.npz"), rate=20.0)
+    tg = load_keypoints(os.path.join(seed_dir, "stack_two", "keypoints.json"), trial="target_25")
+    res = transport(demo, tg, Options(linear="translation", offset_frame="world"))
+    w = 2 * np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", res.quat[1:], res.quat[:-1])), 0, 1)) * 50.0
+    corner = np.abs(np.diff(w)).max() * 50.0
+    assert corner > 25.0  # the reference's corner, beyond 90 % of the 25 rad/s^2 limit
+    f = _by_check(preflight.check(res))["angular_acceleration"]
+    assert f.ok and f.value < 0.7 * corner, (f.message, corner)

@@ -126,7 +126,7 @@ def run_cmd(
         if plot_path:
             from ..transport.plot import plot_transport
 
-            plot_transport(demos[0], res, plot_path)
+            plot_transport(demos[0], res, plot_path, joints=rep.joints)
             click.echo(f"plot: {plot_path}", err=True)
         click.echo(
             f"transported {len(res.t)} samples ({res.t[-1]:.1f} s), det J >= {res.det_min:.3f}; preflight passed", err=True

@@ -31,25 +31,63 @@ import click
     help="carry the keypoint offset unchanged (world, the paper), turned with the rigid part (linear), "
     "or in the tag's frame (tag, needs orientations)",
 )
+@click.option(
+    "--orientation",
+    type=click.Choice(["jacobian", "rigid"]),
+    default="jacobian",
+    show_default=True,
+    help="turn the tool by the map's Jacobian (the paper), or by the rigid part only (round objects)",
+)
 @click.option("--keep-z/--no-keep-z", default=True, show_default=True, help="objects stay on the table: no vertical re-targeting")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="write the paper's views to this PNG")
 @click.option("--timing", is_flag=True, help="print the milliseconds of each stage on stderr")
+@click.option(
+    "--arm", type=click.Choice(["panda", "fr3"]), default="panda", show_default=True, help="the arm preflight checks against"
+)
+@click.option(
+    "--tcp",
+    "tcp_z",
+    type=click.FloatRange(0.0, 0.5),
+    default=0.28,
+    show_default=True,
+    help="tool point along the flange's z axis (m), where the demonstration's poses are: the task's tcp_m",
+)
 def transport_cmd(
-    demos, targets_path, output, source_path, trial, rate, out_rate, speed, linear, offset_frame, keep_z, plot_path, timing
+    demos,
+    targets_path,
+    output,
+    source_path,
+    trial,
+    rate,
+    out_rate,
+    speed,
+    linear,
+    offset_frame,
+    orientation,
+    keep_z,
+    plot_path,
+    timing,
+    arm,
+    tcp_z,
 ) -> None:
     """Transport DEMO(S) onto new target keypoints and write the trajectory.
 
     DEMO is a `hybridctl teach` recording (.mcap), a CSV (t,x,y,z,qx,qy,qz,qw,l1,l2) or a
     seed .npz (with --rate). With several demonstrations, the one needing the least
     re-targeting is used. The output CSV has t,x,y,z,qx,qy,qz,qw,l1,l2,sigma_m."""
+    import numpy as np
+
     from ..demos import load_demo
+    from ..robot.model import ARMS
     from ..transport import Options, TransportError, choose_demo, load_keypoints, preflight, transport, write_csv
 
     try:
         source = load_keypoints(source_path, source=True) if source_path else None
         targets = load_keypoints(targets_path, trial=trial)
         loaded = [load_demo(p, source, rate) for p in demos]
-        opts = Options(linear=linear, keep_z=keep_z, offset_frame=offset_frame, speed=speed, rate=out_rate)
+        opts = Options(
+            linear=linear, keep_z=keep_z, offset_frame=offset_frame, orientation=orientation, speed=speed, rate=out_rate
+        )
         demo, scores = choose_demo(loaded, targets, opts)
         if len(loaded) > 1:
             for name, v in scores:
@@ -62,15 +100,16 @@ def transport_cmd(
         click.echo(n, err=True)
     if timing:
         click.echo(" ".join(f"{k}={v:.3f}" for k, v in res.timing_ms.items()), err=True)
+    ctl = preflight.Controller(ARMS[arm], tcp=np.array([0.0, 0.0, tcp_z]))
+    rep = preflight.check(res, speed=speed, controller=ctl)
     if plot_path:
         from ..transport.plot import plot_transport
 
-        plot_transport(demo, res, plot_path)
-    rep = preflight.check(res, speed=speed)
+        plot_transport(demo, res, plot_path, joints=rep.joints)
     click.echo(
         f"wrote {output}: {len(res.t)} samples at {out_rate:g} Hz, {res.t[-1]:.2f} s, det J >= {res.det_min:.3f}", err=True
     )
     if not rep.ok:
-        click.echo("preflight:\n" + rep.summary(), err=True)
+        click.echo(f"preflight ({ctl.describe()}):\n" + rep.summary(), err=True)
         click.echo("the trajectory was written, but it fails preflight: `hybridctl run` would refuse it", err=True)
         sys.exit(1)

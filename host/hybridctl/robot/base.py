@@ -19,6 +19,7 @@ import numpy as np
 
 from ..geometry import slerp2
 from ..loop import PlanClock, RateLoop, smoothstep
+from .model import PANDA, ArmModel
 
 APPROACH_PERIOD_S = 0.02  # the approach streams at 50 Hz, as the executor does
 OnSent = Callable[[float, np.ndarray, np.ndarray], None]
@@ -53,6 +54,7 @@ class SafetyLimits:
 
 class Robot(ABC):
     name = "robot"
+    model: ArmModel = PANDA  # its kinematics and joint limits, for preflight (robot/model.py)
     limits: SafetyLimits
     last_sent: np.ndarray | None = None
 

@@ -27,6 +27,7 @@ import numpy as np
 from ..geometry import slerp2
 from ..loop import helper_priority
 from .base import Pose, Robot, RobotError, SafetyLimits
+from .model import FR3
 
 
 def _franky():
@@ -59,6 +60,7 @@ def _explain(e: BaseException) -> RobotError:
 
 class FR3Robot(Robot):
     name = "Franka Research 3"
+    model = FR3
 
     def __init__(
         self,

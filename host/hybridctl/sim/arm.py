@@ -28,6 +28,7 @@ import numpy as np
 from ..geometry import slerp2
 from ..loop import helper_priority
 from ..robot.base import Pose, Robot, RobotError, SafetyLimits
+from ..robot.model import IMPEDANCE_INERTIA_KG_M2, IMPEDANCE_MASS_KG
 
 HOME = (np.array([0.40, 0.0, 0.45]), np.array([1.0, 0.0, 0.0, 0.0]))  # tool pointing down
 
@@ -39,7 +40,9 @@ def _now_us() -> float:
 class SimPanda(Robot):
     name = "simulated Panda"
 
-    def __init__(self, start=HOME, mass_kg: float = 3.0, rate_hz: float = 1000.0, limits: SafetyLimits | None = None) -> None:
+    def __init__(
+        self, start=HOME, mass_kg: float = IMPEDANCE_MASS_KG, rate_hz: float = 1000.0, limits: SafetyLimits | None = None
+    ) -> None:
         self.pos = np.array(start[0], dtype=float)
         self.quat = np.array(start[1], dtype=float)
         self.vel = np.zeros(3)
@@ -163,7 +166,7 @@ class SimPanda(Robot):
             v = tuple(v0[i] + (k * (g[i] - p[i]) - damping * v0[i]) / m * dt for i in range(3))
             self.vel = np.array(v)
             self.pos = np.array((p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt))
-            w = math.sqrt(self.k_rot / 0.05)  # rotational stiffness on ~0.05 kg m^2
+            w = math.sqrt(self.k_rot / IMPEDANCE_INERTIA_KG_M2)  # rotational stiffness on the wrist's inertia
             self.quat = slerp2(self.quat, tq, min(1.0, w * dt))
         else:
             v = (0.0, 0.0, 0.0)

@@ -9,10 +9,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import DOWN, rot_z
+from ..geometry import DOWN
 from ..loop import helper_priority
 from ..task import Task
-from .scene import TABLE_Z, Scene
+from .scene import Scene, step_target
 
 
 @dataclass
@@ -41,13 +41,7 @@ class VirtualDemonstrator:
         self._thread: threading.Thread | None = None
 
     def target(self, step) -> tuple[np.ndarray, np.ndarray]:
-        if step.at is None:
-            return step.offset.copy(), DOWN
-        tid = self.task.tag_by_name(step.at).tag_id
-        x, y, yaw = self.scene.objects[tid]
-        # offsets are in the object's own (yawed) frame
-        off = rot_z(yaw) @ step.offset
-        return np.array([x, y, TABLE_Z]) + off, DOWN
+        return step_target(self.task, self.scene, step), DOWN
 
     def start(self) -> VirtualDemonstrator:
         self._thread = threading.Thread(target=self._run, name="demonstrator", daemon=True)

@@ -134,6 +134,19 @@ class Scene:
         return {str(k): [float(v) for v in o] for k, o in self.objects.items()}
 
 
+def step_target(task: Task, scene: Scene, step) -> np.ndarray:
+    """Where a demonstrator step puts the tool point in this scene. An offset is carried in
+        the world frame for objects placed one by one (cups and cylinders: they have no front,
+        so their tag's turn says nothing about where to take hold of them), and turned with the
+        layout in a rigid scene (walls, whose opening turns with them: there the offset is in the
+    object's own frame)."""
+    if step.at is None:
+        return np.asarray(step.offset, dtype=float).copy()
+    x, y, yaw = scene.objects[task.tag_by_name(step.at).tag_id]
+    off = rot_z(yaw) @ step.offset if task.sim_rigid else np.asarray(step.offset, dtype=float)
+    return np.array([x, y, TABLE_Z]) + off
+
+
 def demo_scene(task: Task) -> Scene:
     return Scene({k: v.copy() for k, v in task.sim_scene.items()}, task.sizes)
 

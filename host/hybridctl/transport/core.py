@@ -18,7 +18,16 @@ from typing import Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..geometry import det3, matrix_to_quat, polar_quat, quat_continuous, quat_mul, quat_to_matrix, resample_at, resample_index
+from ..geometry import (
+    det3,
+    matrix_to_quat,
+    nearest_rotation_quat,
+    quat_continuous,
+    quat_mul,
+    quat_to_matrix,
+    resample_at,
+    resample_index,
+)
 from . import gp
 
 LinearMode = Literal["auto", "rotation", "yaw", "translation"]
@@ -78,6 +87,10 @@ class Options:
     # the path rigidly; the same as "world" for translation-only), or in the tag's own
     # frame ("tag", needs orientations: a rotated object gets a rotated approach)
     offset_frame: Literal["world", "linear", "tag"] = "linear"
+    # the tool's orientation: turned by the map's Jacobian ("jacobian", the paper), or by
+    # the rigid part only ("rigid": for round objects, whose orientation means nothing to
+    # the task, where a strongly warped map, e.g. swapped cups, would turn the tool fast)
+    orientation: Literal["jacobian", "rigid"] = "jacobian"
     length_scale_bounds: tuple[float, float] = (0.1, 0.5)
     noise: float = 1e-8  # m^2; small so that keypoints are reproduced (about 0.1 mm)
     anisotropic: bool | None = None  # None: from the number of keypoints (gp.ANISOTROPIC_MIN_POINTS)
@@ -280,20 +293,31 @@ def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) 
     F = Jpsi + np.eye(3)[None]  # d Phi / d gamma; d Phi / dx = F R, det R = 1
     det = det3(F)
     det_min = float(det.min())
-    if det_min <= 0:
-        bad = np.nonzero(det <= 0)[0]
-        w = model.kx(g[bad]).sum(0)
+    folded = np.nonzero(det <= 0)[0]
+    if len(folded):
+        # A folded map (swapped or crowded targets: the paper's swapped stacking) is still a
+        # smooth path; only the orientation from its Jacobian loses its meaning there (see
+        # below). Preflight judges the motion that results.
+        w = model.kx(g[folded]).sum(0)
         near = [pairs[i][0].label for i in np.argsort(-w)[: min(2, len(pairs))]]
-        raise TransportError(
-            f"the map folds over (det J <= 0) at {len(bad)} of {len(det)} samples, first at sample {bad[0]} "
-            f"(t = {demo.t[bad[0]]:.2f} s), near {', '.join(near)}: the target keypoints are too close together or "
-            "swapped relative to the demonstration. Check the tag ids, or raise the length-scale lower bound."
+        notes.append(
+            f"the map folds over (det J <= 0) at {len(folded)} of {len(det)} samples, first at sample {folded[0]} "
+            f"(t = {demo.t[folded[0]]:.2f} s), near {', '.join(near)}: orientations there are the rotation nearest to "
+            "the map's Jacobian. If the targets are not swapped on purpose, check the tag ids; for round objects, "
+            "orientation = rigid."
         )
     # proj_SO(3)(F R) = proj_SO(3)(F) R for a rotation R, so the projection runs on F
     # (near the identity) and the rotations are composed as quaternions
     q_lin = matrix_to_quat(lin.R[None])[0]
     qd = demo.quat / np.sqrt(np.einsum("ij,ij->i", demo.quat, demo.quat))[:, None]
-    quat = quat_continuous(quat_mul(polar_quat(F), quat_mul(q_lin, qd)), qd[0])
+    rigid = quat_mul(q_lin, qd)
+    quat = quat_mul(nearest_rotation_quat(F), rigid)
+    if opts.orientation == "rigid":
+        quat = rigid
+    # (where the map folds, det J <= 0, this is still the proper rotation nearest to the
+    # Jacobian: what the reference implementation commands there; preflight judges the
+    # motion it makes, and a task with round objects keeps the rigid orientation)
+    quat = quat_continuous(quat, qd[0])
     t3 = time.perf_counter()
 
     tt = (demo.t - demo.t[0]) / opts.speed
