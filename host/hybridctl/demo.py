@@ -107,9 +107,9 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
     try:
         r = run(rig, [d], path)
     except RunRefused as e:
-        return RunRow(
-            index, scene.to_json(), [], math.nan, math.nan, 0, [], e.result.t_transport_ms, False, str(e).splitlines()[0]
-        )
+        rep = e.result.preflight
+        why = "; ".join(f.message for f in rep.failures) if rep is not None and rep.failures else str(e)
+        return RunRow(index, scene.to_json(), [], math.nan, math.nan, 0, [], e.result.t_transport_ms, False, f"refused: {why}")
     except ENDED as e:
         # the run ended safely (arm holding, tendons in HOLD); the next scene starts from a clear board
         if rig.board.state().mode == "FAULT":

@@ -323,6 +323,7 @@ def test_realsense_recording_plays_back_through_the_real_pipeline(tmp_path):
     assert sorted(k["tag_id"] for k in json.loads(r.stdout)) == [5, 6]
 
 
+@pytest.mark.timeout(900)  # a hang guard: tagCircle49h12's decode table alone takes 30-110 s to build here
 def test_detectors_can_be_created_and_destroyed_without_heap_corruption():
     # pupil-apriltags frees the families before the detector (see tags.make_detector);
     # glibc's own heap checks catch the corruption in a child process if it comes back
@@ -335,7 +336,7 @@ def test_detectors_can_be_created_and_destroyed_without_heap_corruption():
         "print('ok')\n"
     )
     r = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env={**os.environ, "MALLOC_CHECK_": "3"}
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=850, env={**os.environ, "MALLOC_CHECK_": "3"}
     )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-500:]
 

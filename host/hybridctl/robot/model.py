@@ -200,10 +200,12 @@ def follow(
         prev = q
         q = guess
         for _ in range(max_iter):
-            q_next, ep, er, s = ik_step(q, pos[k], R[k], tcp, rest, measure=True)
+            q_next, ep, er, _s = ik_step(q, pos[k], R[k], tcp, rest)
             if ep < tol_m and er < 10 * tol_m:
                 break
             q = q_next
+        J = jacobian(q, tcp)[2]
         out.q[k] = q
-        out.pos_err[k], out.rot_err[k], out.sigma_min[k] = ep, er, s
+        out.pos_err[k], out.rot_err[k] = ep, er
+        out.sigma_min[k] = float(np.sqrt(max(np.linalg.eigvalsh(J @ J.T)[0], 0.0)))
     return out

@@ -58,6 +58,9 @@ class Limits:
     margin: float = 0.9  # use at most this fraction of a limit
 
 
+IK_RATE_HZ = 25.0
+
+
 @dataclass
 class Controller:
     """What the arm does with the reference: the adapters' Cartesian impedance, at the
@@ -192,7 +195,16 @@ def check(
     def sample_at(tm: float) -> int:
         return int(min(len(t) - 1, max(0, round(tm * rate))))
 
-    def add(check: str, series: np.ndarray, times: np.ndarray, limit: float, unit: str, order: int | None, label: str) -> None:
+    def add(
+        check: str,
+        series: np.ndarray,
+        times: np.ndarray,
+        limit: float,
+        unit: str,
+        order: int | None,
+        label: str,
+        ref_peak: float | None = None,
+    ) -> None:
         if len(series) == 0:
             return
         k = int(np.argmax(series))
@@ -201,7 +213,11 @@ def check(
         ok = v <= allowed
         sugg = None
         if not ok and order:
-            sugg = speed * (allowed / v) ** (1.0 / order)
+            # The motion is the reference through a low-pass that does not slow down with
+            # it, so its peak does not scale exactly with the speed factor. A velocity's
+            # does not exceed the reference's (the impedance's impulse response is
+            # non-negative, integral 1), which scales exactly: that bound is safe.
+            sugg = speed * (allowed / max(v, ref_peak or 0.0)) ** (1.0 / order)
         i = sample_at(float(times[k]))
         msg = f"{label}: peak {v:.3g} {unit} at sample {i} (t = {t[i]:.2f} s), limit {allowed:.3g} {unit}"
         rep.findings.append(Finding(check, ok, v, allowed, i, float(t[i]), msg, sugg))
@@ -234,13 +250,16 @@ def check(
     tm, xm, qm = arm_motion(t, p, q, ctl)
     dt = 1.0 / ctl.rate_hz
     v = np.diff(xm, axis=0) / dt
-    add("velocity", np.linalg.norm(v, axis=1), tm[1:], lim.v_trans, "m/s", 1, "translational velocity")
+    v_ref = float(np.linalg.norm(np.diff(p, axis=0), axis=1).max()) * rate
+    add("velocity", np.linalg.norm(v, axis=1), tm[1:], lim.v_trans, "m/s", 1, "translational velocity", v_ref)
     a = np.diff(v, axis=0) / dt
     add("acceleration", np.linalg.norm(a, axis=1), tm[2:], lim.a_trans, "m/s^2", 2, "translational acceleration")
     j = np.diff(a, axis=0) / dt
     add("jerk", np.linalg.norm(j, axis=1), tm[3:], lim.j_trans, "m/s^3", 3, "translational jerk")
     w = _angular_velocity_vec(qm, dt)
-    add("angular_velocity", np.linalg.norm(w, axis=1), tm[1:], lim.v_rot, "rad/s", 1, "rotational velocity")
+    dots = np.abs(np.einsum("ij,ij->i", q[1:], q[:-1]))
+    w_ref = float((2.0 * np.arccos(np.clip(dots, 0.0, 1.0))).max()) * rate
+    add("angular_velocity", np.linalg.norm(w, axis=1), tm[1:], lim.v_rot, "rad/s", 1, "rotational velocity", w_ref)
     add(
         "angular_acceleration",
         np.linalg.norm(np.diff(w, axis=0), axis=1) / dt,
@@ -286,7 +305,9 @@ def _joint_checks(
     the plan's rate (inverse kinematics as the impedance controller moves: robot/model.py)."""
     arm = ctl.arm
     rate = 1.0 / float(t[1] - t[0])
-    step = max(1, int(round(ctl.rate_hz / rate)))
+    # at 25 Hz at most: the joint paths are smooth at that rate, and the solve is what
+    # preflight spends its time on (it is on the way to every run's first motion)
+    step = max(1, int(round(ctl.rate_hz / min(rate, IK_RATE_HZ))))
     idx = np.arange(0, len(tm), step)
     ik = follow(xm[idx], qm[idx], ctl.tcp)
     ts = tm[idx]
