@@ -1,4 +1,5 @@
 import os
+import subprocess
 
 import pytest
 
@@ -12,3 +13,15 @@ def seed_dir():
     if not os.path.isdir(SEED_DIR):
         pytest.skip("the platform's seed recordings are not here (expected ../shared/data/seed_experiments beside the clone)")
     return SEED_DIR
+
+
+def wait_or_kill(proc: subprocess.Popen, timeout: float = 120.0) -> int:
+    """Wait for a child to exit (a hang guard, not a timing requirement); one that hangs is
+    killed, so that it does not go on loading the machine for the rest of the suite, and
+    the test fails saying so."""
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        pytest.fail(f"{' '.join(map(str, proc.args[:5]))} did not exit within {timeout:.0f} s (killed)")

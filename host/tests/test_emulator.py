@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from conftest import wait_or_kill
 from hybridctl.board import BoardClient, BoardError
 from hybridctl.emulator import Emulator, control
 from hybridctl.link import LinkLost, SerialLink
@@ -97,7 +98,7 @@ def test_emulate_command_serves_a_link(tmp_path):
         b.close()
     finally:
         p.send_signal(2)
-        p.wait(timeout=120)  # a hang guard: on a busy machine the exit takes seconds
+        wait_or_kill(p)
     assert not os.path.exists(link)
 
 
@@ -159,5 +160,5 @@ def test_control_commands_are_checked_and_a_link_in_use_is_refused(tmp_path):
         assert second.returncode == 1 and "already running" in second.stderr
     finally:
         p.send_signal(signal.SIGTERM)
-        p.wait(timeout=120)  # a hang guard
+        wait_or_kill(p)
     assert p.returncode == 0 and not os.path.lexists(link) and not os.path.exists(link + ".ctl")

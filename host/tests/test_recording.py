@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from conftest import wait_or_kill
 from hybridctl.demos import read_demo
 from hybridctl.recording import Recorder, read_recording
 
@@ -92,7 +93,7 @@ def test_interrupted_recording_still_reads(tmp_path, sig):
     time.sleep(2.5)
     killed_at = time.time_ns()
     proc.send_signal(sig)
-    proc.wait(timeout=120)  # a hang guard
+    wait_or_kill(proc)
     rec = read_recording(str(p))
     t = rec.topic("/tool/pose").t_ns
     assert rec.complete == (sig == signal.SIGINT)

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from conftest import wait_or_kill
 from hybridctl import task as T
 from hybridctl.demo import contact_errors
 from hybridctl.demos import read_demo
@@ -173,7 +174,7 @@ def test_ctrl_c_mid_teach_leaves_a_readable_recording(tmp_path):
     assert started.wait(300), "the teach did not start: " + "".join(lines)[-2000:]
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
-    p.wait(timeout=120)
+    wait_or_kill(p)
     reader.join(timeout=30)
     err = "".join(lines)
     assert p.returncode == 130, err[-2000:]

@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from boardsim.servos import SimBus, SimServo
+from conftest import wait_or_kill
 from hybridctl.cli import cli
 from hybridctl.emulator import servo_server
 from hybridctl.servo_tools import ServoToolError, info, scan, setup
@@ -74,6 +75,6 @@ def test_sim_servos_command_serves_until_interrupted(tmp_path):
         assert [(f.id, f.model) for f in found] == [(3, 311), (4, 311)]
     finally:
         proc.send_signal(2)
-        proc.wait(timeout=120)  # a hang guard: on a busy machine the exit takes seconds
+        wait_or_kill(proc)
     time.sleep(0.1)
     assert proc.returncode == 0 and not os.path.exists(link)
