@@ -62,7 +62,12 @@ class RunRefused(SessionError):
 
 
 def plan(
-    task: Task, demos: list[Demo], targets: list[Keypoint], speed: float | None = None, arm: ArmModel = PANDA
+    task: Task,
+    demos: list[Demo],
+    targets: list[Keypoint],
+    speed: float | None = None,
+    arm: ArmModel = PANDA,
+    tendon_limits_m: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[Demo, Result, preflight.Report, float]:
     """Transport the best-fitting demonstration onto the targets and check it for `arm`:
     (demo, plan, preflight report, transport milliseconds)."""
@@ -83,7 +88,8 @@ def plan(
     t_ms = (time.perf_counter() - t0) * 1e3
     ws = preflight.Workspace(task.workspace_low, task.workspace_high)
     ctl = preflight.Controller(arm, task.stiffness_trans, task.stiffness_rot, task.tcp_m)
-    rep = preflight.check(res, ws, preflight.Limits(sigma_contact_m=task.sigma_contact_m), speed=opts.speed, controller=ctl)
+    lim = preflight.Limits(sigma_contact_m=task.sigma_contact_m)
+    rep = preflight.check(res, ws, lim, speed=opts.speed, controller=ctl, tendon_limits_m=tendon_limits_m)
     return demo, res, rep, t_ms
 
 
@@ -97,7 +103,7 @@ def run(
 ) -> RunResult:
     t_run0 = time.perf_counter()
     targets = rig.look_and_detect()
-    demo, res, rep, t_ms = plan(rig.task, demos, targets, speed, rig.robot.model)
+    demo, res, rep, t_ms = plan(rig.task, demos, targets, speed, rig.robot.model, _tendon_limits(rig.board))
     result = RunResult(out, targets, res, rep, t_transport_ms=t_ms)
     if not rep.ok:
         raise RunRefused("the transported trajectory fails preflight:\n" + rep.summary(), result)
@@ -110,6 +116,13 @@ def run(
         rec = Recorder(out, {**rig.metadata(), "run": {"demo": demo.name, "targets": json.dumps(keypoints_to_json(targets))}})
     Executor(rig, res, result, rec, clock, status).execute(t_run0)
     return result
+
+
+def _tendon_limits(board) -> tuple[np.ndarray, np.ndarray]:
+    """The board's tendon reference limits (m), which it clips every reference to."""
+    lo = np.array([board.get_param("tendon1_min_um"), board.get_param("tendon2_min_um")]) * 1e-6
+    hi = np.array([board.get_param("tendon1_max_um"), board.get_param("tendon2_max_um")]) * 1e-6
+    return lo, hi
 
 
 FAULT_NOTES = {

@@ -527,3 +527,23 @@ def test_preflight_judges_the_motion_not_the_corners_of_a_resampled_recording(se
     assert corner > 25.0  # the reference's corner, beyond 90 % of the 25 rad/s^2 limit
     f = _by_check(preflight.check(res))["angular_acceleration"]
     assert f.ok and f.value < 0.7 * corner, (f.message, corner)
+
+
+def test_preflight_refuses_nan_and_a_tendon_beyond_the_boards_limits():
+    # a NaN passes every '<=' check as if it were fine; a tendon reference beyond the
+    # board's limits would be clipped there, and the run would not be the demonstration
+    demo = _straight()
+    demo.tendon = np.column_stack([np.linspace(0.0, 0.02, len(demo.t)), np.zeros(len(demo.t))])
+    limits = (np.array([-0.005, -0.005]), np.array([0.06, 0.06]))
+    ok = preflight.check(transport(demo, demo.source), tendon_limits_m=limits)
+    assert ok.ok and _by_check(ok)["tendon"].ok, ok.summary()
+    far = _straight()
+    far.tendon = demo.tendon.copy()
+    far.tendon[300:, 1] = 2.0  # 2 m
+    f = _by_check(preflight.check(transport(far, far.source), tendon_limits_m=limits))["tendon"]
+    assert not f.ok and "tendon 2 asks 2000.0 mm" in f.message, f.message
+    nan = _straight()
+    nan.tendon = demo.tendon.copy()
+    nan.tendon[100:145, 0] = np.nan
+    rep = preflight.check(transport(nan, nan.source))
+    assert not rep.ok and rep.failures[0].check == "finite" and "tendon 1" in rep.failures[0].message, rep.summary()

@@ -183,13 +183,56 @@ def check(
     limits: Limits | None = None,
     speed: float = 1.0,
     controller: Controller | None = None,
+    tendon_limits_m: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Report:
-    """Run every check on what the arm does with the resampled trajectory of `res`."""
+    """Run every check on what the arm does with the resampled trajectory of `res`; with
+    `tendon_limits_m` (the board's tendon1/2_min/max_um, in m) the tendon references too."""
     lim = limits or Limits()
     ws = workspace or Workspace.default()
     ctl = controller or Controller()
     rep = Report(speed=speed)
     t, p, q = res.t, res.pos, res.quat
+    # every number finite first: a NaN passes every comparison below as if it were fine
+    bad = ~np.isfinite(np.column_stack([t, p, q, res.tendon]))
+    if bad.any():
+        i = int(np.nonzero(bad.any(axis=1))[0][0])
+        cols = ["t", "x", "y", "z", "qx", "qy", "qz", "qw", "tendon 1", "tendon 2"]
+        what = ", ".join(c for c, b in zip(cols, bad[i]) if b)
+        rep.findings.append(
+            Finding(
+                "finite",
+                False,
+                math.nan,
+                0.0,
+                i,
+                float(t[i]) if np.isfinite(t[i]) else math.nan,
+                f"not a number: {what} at sample {i} ({int(bad.any(axis=1).sum())} samples in all): the demonstration "
+                "holds NaN or infinite values there; record it again or repair the file",
+            )
+        )
+        return rep
+    if tendon_limits_m is not None:
+        lo_t, hi_t = (np.asarray(v, dtype=float) for v in tendon_limits_m)
+        excess = np.maximum(lo_t[None] - res.tendon, res.tendon - hi_t[None])
+        i, k = (int(x) for x in np.unravel_index(int(np.argmax(excess)), excess.shape))
+        ok = excess[i, k] <= 0
+        rep.findings.append(
+            Finding(
+                "tendon",
+                bool(ok),
+                float(res.tendon[i, k]),
+                float(hi_t[k] if res.tendon[i, k] > hi_t[k] else lo_t[k]),
+                i,
+                float(t[i]),
+                f"tendon references within the board's limits {np.round(lo_t * 1000, 1).tolist()}..{np.round(hi_t * 1000, 1).tolist()} mm"
+                + (
+                    ""
+                    if ok
+                    else f": tendon {k + 1} asks {res.tendon[i, k] * 1000:.1f} mm at sample {i} (t = {t[i]:.2f} s); "
+                    "the board would clip it, so the run would not be the demonstration"
+                ),
+            )
+        )
     rate = 1.0 / float(t[1] - t[0]) if len(t) > 1 else 50.0
 
     def sample_at(tm: float) -> int:
