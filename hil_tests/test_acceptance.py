@@ -162,9 +162,10 @@ def test_ref_watchdog(board, target):
     board.set_mode("RUN")
     stream(board, (1000, 1000), 0.5)
     board.drain_events()
-    t_stop = time.perf_counter_ns() / 1000
     ev = board.wait_event("REF_TIMEOUT", timeout=2.0)
-    ms = (ev.host_us - t_stop) / 1000
+    # on the board's own clock (the event's value: ms since the last reference it applied),
+    # so that when this host process was scheduled does not enter the figure
+    ms = float(ev.value)
     col = Collector(board)
     time.sleep(0.1)
     col.close()
