@@ -145,17 +145,10 @@ def _pi_axis(E: np.ndarray) -> np.ndarray:
 
 
 def ik_step(
-    q: np.ndarray,
-    p_goal: np.ndarray,
-    R_goal: np.ndarray,
-    tcp: np.ndarray,
-    q_rest: np.ndarray,
-    damping: float = 0.02,
-    measure: bool = False,
-) -> tuple[np.ndarray, float, float, float]:
+    q: np.ndarray, p_goal: np.ndarray, R_goal: np.ndarray, tcp: np.ndarray, q_rest: np.ndarray, damping: float = 0.02
+) -> tuple[np.ndarray, float, float]:
     """One damped-least-squares step toward the pose, the null space pulled to q_rest:
-    (new q, position error m, rotation error rad, and with `measure` the smallest singular
-    value of J), all at q."""
+    (new q, position error m, rotation error rad), the errors at q."""
     p, R, J = jacobian(q, tcp)
     e = np.concatenate([p_goal - p, _rot_err(R_goal, R)])
     JJt = J @ J.T
@@ -165,8 +158,7 @@ def ik_step(
     # task and held the tool millimetres off its pose
     dq = J.T @ np.linalg.solve(JJt + damping**2 * np.eye(6), e)
     dq += pull - J.T @ np.linalg.solve(JJt + 1e-9 * np.eye(6), J @ pull)
-    sigma_min = float(np.sqrt(max(np.linalg.eigvalsh(JJt)[0], 0.0))) if measure else math.nan
-    return q + dq, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])), sigma_min
+    return q + dq, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
 
 
 @dataclass
@@ -190,7 +182,7 @@ def follow(
     out = PathIK(np.empty((n, 7)), np.empty(n), np.empty(n), np.empty(n))
     q = np.array(q_seed, dtype=float)
     for _ in range(200):  # the start: converge (the arm's approach takes it there slowly)
-        q, ep, er, _s = ik_step(q, pos[0], R[0], tcp, q_seed)
+        q, ep, er = ik_step(q, pos[0], R[0], tcp, q_seed)
         if ep < 1e-5 and er < 1e-4:
             break
     rest = q.copy()
@@ -200,7 +192,7 @@ def follow(
         prev = q
         q = guess
         for _ in range(max_iter):
-            q_next, ep, er, _s = ik_step(q, pos[k], R[k], tcp, rest)
+            q_next, ep, er = ik_step(q, pos[k], R[k], tcp, rest)
             if ep < tol_m and er < 10 * tol_m:
                 break
             q = q_next
