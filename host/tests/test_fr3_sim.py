@@ -77,8 +77,13 @@ def test_impedance_streaming_tracks_a_50hz_path_without_steps(fr3):
         p = fr3.pose()
         poses.append(p.pos)
         errs.append(float(np.linalg.norm(p.pos - target)))
-    time.sleep(0.5)
+    # settling is behaviour, its time is not: the simulator is another process, slower
+    # than real time on a busy machine (5 s: a hang guard)
+    deadline = time.monotonic() + 5.0
     final = fr3.pose().pos
+    while time.monotonic() < deadline and float(np.linalg.norm(final - target)) >= 0.01:
+        time.sleep(0.05)
+        final = fr3.pose().pos
     assert fr3.error is None
     # tracking through an impedance lags, but follows; at rest it settles near the target
     # (at 1000 N/m, the simulator's unmodelled forces of a few newtons leave ~6 mm)
