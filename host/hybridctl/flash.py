@@ -73,7 +73,7 @@ def flash(port: str, dry_run: bool = False, echo=print) -> None:
         shutil.rmtree(staged, ignore_errors=True)
 
 
-def verify(port: str, timeout: float = 8.0):
+def verify(port: str, timeout: float = 8.0, flashed: bool = True):
     """HELLO after the reset: firmware version, protocol version and schema hash."""
     deadline = time.monotonic() + timeout
     last: Exception | None = None
@@ -84,6 +84,11 @@ def verify(port: str, timeout: float = 8.0):
         except (LinkError, BoardError) as e:
             last = e
             time.sleep(0.5)
+    if not flashed:
+        raise FlashError(
+            f"no board answered HELLO on {port} (nothing was flashed): {str(last).rstrip('.')}. Is the firmware on it "
+            "(hybridctl flash)?"
+        )
     raise FlashError(
         f"the board did not answer HELLO after flashing: {last}. Check /boot_error.txt on it (mpremote connect {port} cat :boot_error.txt)"
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 from .recording import read_recording
 
 
-def plot_recording(path: str, out: str) -> None:
+def plot_recording(path: str, out: str) -> str | None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -44,3 +44,4 @@ def plot_recording(path: str, out: str) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
+    return rec.note()

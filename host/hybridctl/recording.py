@@ -204,6 +204,18 @@ class Recording:
     effort: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[tuple[int, dict]] = field(default_factory=list)
     complete: bool = True  # False when the summary was missing (a hard kill): read by streaming
+    damaged_at: int | None = None  # the byte offset of the first damaged record, if any
+    damage: str = ""  # what was wrong there
+
+    def note(self) -> str | None:
+        """What a reader should be told of a damaged file, or None."""
+        if self.damaged_at is None:
+            return None
+        n = max((len(s.t_ns) for s in self.series.values()), default=0)
+        return (
+            f"{self.path} is damaged at byte {self.damaged_at} ({self.damage}); the {n} samples before it are read, "
+            "the rest is lost"
+        )
 
     def topic(self, name: str) -> Series:
         if name not in self.series:
@@ -227,7 +239,6 @@ def _values(schema: str, m: Any) -> tuple[list[float], list[float], list[float]]
 
 def read_recording(path: str) -> Recording:
     """Read a recording; one cut short by a hard kill is read up to its last flushed chunk."""
-    from mcap.exceptions import McapError
     from mcap.records import Channel, Footer, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     from mcap_ros2.decoder import DecoderFactory
@@ -241,6 +252,7 @@ def read_recording(path: str) -> Recording:
     factory = DecoderFactory()
     saw_footer = False
     with open(path, "rb") as f:
+        at = 0
         try:
             for r in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                 if isinstance(r, Schema):
@@ -267,9 +279,15 @@ def read_recording(path: str) -> Recording:
                     v.append(vals)
                     ve.append(vel)
                     ef.append(eff)
-        except (McapError, EOFError, ValueError, KeyError, OSError):
-            # a file cut short: everything before the damaged tail has been read
-            pass
+                at = f.tell()
+        except Exception as e:  # noqa: BLE001 - a damaged file can fail in any decoder
+            # cut short (a hard kill) or damaged inside a record (a flipped byte in a chunk:
+            # a CRC mismatch, a zstd or struct error): everything before it has been read
+            # and is kept. `at` is the end of the last good record, as far as the reader
+            # had read the file then (a chunk is read whole).
+            rec.damaged_at = at
+            cut = isinstance(e, EOFError) or type(e).__name__ == "EndOfFile" or "truncat" in str(e).lower()
+            rec.damage = "cut short" if cut else f"{type(e).__name__}: {str(e)[:80]}"
     rec.complete = saw_footer
     for topic, (t, v, ve, ef) in rows.items():
         order = np.argsort(np.asarray(t, dtype=np.int64), kind="stable")

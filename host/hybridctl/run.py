@@ -118,6 +118,20 @@ def run(
     return result
 
 
+# The range of the board's tendon1/2_min/max_um parameters (firmware/README.md, its
+# parameter table; test_hostile_inputs checks it against firmware/params.py)
+TENDON_PARAM_RANGE_UM = 200_000
+
+
+def widest_tendon_limits_m() -> tuple[np.ndarray, np.ndarray]:
+    """The widest tendon reference limits (m) a board can be given: for checks without a
+    board. A reference beyond them is clipped by every board, whatever its settings (the
+    seed recordings' own range, -84..+28 mm, is within them; the factory limits,
+    -5..60 mm, are not)."""
+    lim = TENDON_PARAM_RANGE_UM * 1e-6
+    return np.array([-lim, -lim]), np.array([lim, lim])
+
+
 def _tendon_limits(board) -> tuple[np.ndarray, np.ndarray]:
     """The board's tendon reference limits (m), which it clips every reference to."""
     lo = np.array([board.get_param("tendon1_min_um"), board.get_param("tendon2_min_um")]) * 1e-6

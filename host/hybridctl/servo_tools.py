@@ -138,12 +138,55 @@ def setup(
     shutdown: int | None = None,
     force: bool = False,
 ) -> list[str]:
-    """Write the board's settings to one servo; returns what was done, line by line."""
+    """Write the board's settings to one servo; returns what was done, line by line. Every
+    value is checked against the model's control table before anything is written, a new
+    id against the servos already on the bus, and each write is read back."""
     done: list[str] = []
     with Port(device, baud) as p:
         model_no = p.read(dxl_id, 0, 2)
         m = models.model(model_no)
         table = m["table"]
+
+        def in_range(name: str, value: int | None, what: str) -> None:
+            if value is None or name not in table:
+                return
+            lo, hi = table[name][5], table[name][6]
+            if not lo <= value <= hi:
+                raise ServoToolError(
+                    f"{what} {value} is outside {lo}..{hi} on the {m['name']} (its control table); nothing was written"
+                )
+
+        baud_code = None
+        if new_baud is not None:
+            baud_code = {v: k for k, v in models.BAUD_RATES.items()}.get(new_baud)
+            if baud_code is None:
+                raise ServoToolError(
+                    f"{new_baud} baud is not a Dynamixel rate; use one of {sorted(models.BAUD_RATES.values())}; nothing was written"
+                )
+        if mode is not None and mode not in m["modes"]:
+            raise ServoToolError(f"{m['name']} has no operating mode {mode}; it has {m['modes']}; nothing was written")
+        if current_limit is not None and "current_limit" not in table:
+            raise ServoToolError(f"{m['name']} has no current sensing: there is no current limit to set; nothing was written")
+        in_range("pwm_limit", pwm_limit, "--pwm-limit")
+        in_range("current_limit", current_limit, "--current-limit")
+        in_range("shutdown", shutdown, "--shutdown")
+        if new_id is not None and new_id != dxl_id:
+            if not 0 <= new_id <= 252:
+                raise ServoToolError(f"--new-id {new_id} is outside 0..252; nothing was written")
+            _model, res, _err = p.ph.ping(p.port, new_id)
+            if res == p.sdk.COMM_SUCCESS:
+                raise ServoToolError(
+                    f"id {new_id} is already on the bus at {baud} baud: two servos with one id break the bus. "
+                    "Choose a free id (`hybridctl servo scan` lists them); nothing was written"
+                )
+
+        def write(name: str, addr: int, value: int, size: int, label: str) -> None:
+            p.write(dxl_id, addr, value, size)
+            back = p.read(dxl_id, addr, size)
+            if back != value:
+                raise ServoToolError(f"{label}: wrote {value}, the servo reads back {back}")
+            done.append(f"{label} = {value} (read back {back})")
+
         torque = p.read(dxl_id, 64, 1)
         if torque:
             if not force:
@@ -155,32 +198,25 @@ def setup(
         if mode is not None:
             if mode not in m["modes"]:
                 raise ServoToolError(f"{m['name']} has no operating mode {mode}; it has {m['modes']}")
-            p.write(dxl_id, 11, mode, 1)
-            done.append(f"operating mode {mode}")
-        p.write(dxl_id, 9, 0, 1)
-        done.append("return delay time 0 (was 500 us by default)")
+            write("operating_mode", 11, mode, 1, "operating mode")
+        write("return_delay_time", 9, 0, 1, "return delay time (500 us by default)")
         if pwm_limit is not None:
-            p.write(dxl_id, 36, pwm_limit, 2)
-            done.append(f"PWM limit {pwm_limit}")
+            write("pwm_limit", 36, pwm_limit, 2, "PWM limit")
         if current_limit is not None:
             if "current_limit" not in table:
                 raise ServoToolError(f"{m['name']} has no current sensing: there is no current limit to set")
-            p.write(dxl_id, 38, current_limit, 2)
-            done.append(f"current limit {current_limit}")
+            write("current_limit", 38, current_limit, 2, "current limit")
         if shutdown is not None:
-            p.write(dxl_id, 63, shutdown, 1)
-            done.append(f"shutdown mask {shutdown:#04x}")
-        if new_baud is not None:
-            code = {v: k for k, v in models.BAUD_RATES.items()}.get(new_baud)
-            if code is None:
-                raise ServoToolError(f"{new_baud} baud is not a Dynamixel rate; use one of {sorted(models.BAUD_RATES.values())}")
-            p.write(dxl_id, 8, code, 1)
-            done.append(f"baud rate {new_baud} (reconnect at that rate)")
+            write("shutdown", 63, shutdown, 1, f"shutdown mask {shutdown:#04x}")
         if new_id is not None and new_id != dxl_id:
-            if not 0 <= new_id <= 252:
-                raise ServoToolError(f"id {new_id} is outside 0..252")
             p.write(dxl_id, 7, new_id, 1)
-            done.append(f"id {dxl_id} -> {new_id}")
+            back = p.read(new_id, 7, 1)
+            done.append(f"id {dxl_id} -> {new_id} (read back at {new_id}: {back})")
+            dxl_id = new_id
+        if baud_code is not None:
+            # last: the servo answers at the new rate from the next packet on
+            p.write(dxl_id, 8, baud_code, 1)
+            done.append(f"baud rate {new_baud} (reconnect at that rate)")
     return done
 
 

@@ -22,9 +22,13 @@ from __future__ import annotations
 import os
 import tomllib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .checks import InputError, read_text
+from .transport.io import MAX_TAG_ID
 
 TASKS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "tasks")
 
@@ -103,30 +107,162 @@ class Task:
         raise TaskError(f"{self.path}: no tag named {name!r}; tags are {', '.join(t.name for t in self.tags.values())}")
 
 
-def _vec(d: dict, key: str, n: int, where: str, default: Any = None) -> np.ndarray:
-    if key not in d:
-        if default is None:
-            raise TaskError(f"{where}: missing key {key!r} (a list of {n} numbers)")
-        return np.asarray(default, dtype=float)
-    v = d[key]
-    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, (int, float)) for x in v):
-        raise TaskError(f"{where}.{key} must be a list of {n} numbers, got {v!r}")
-    return np.asarray(v, dtype=float)
+# ---- the schema: types, finiteness, ranges (pydantic), then physical sense (_physical) ----
+
+_STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+Num = Annotated[float, Field(allow_inf_nan=False)]
+Vec2 = Annotated[list[Num], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[Num], Field(min_length=3, max_length=3)]
 
 
-def _num(d: dict, key: str, where: str, default: float, lo: float, hi: float) -> float:
-    v = d.get(key, default)
-    if not isinstance(v, (int, float)) or isinstance(v, bool):
-        raise TaskError(f"{where}.{key} must be a number, got {v!r}")
-    if not lo <= v <= hi:
-        raise TaskError(f"{where}.{key} = {v} is outside {lo}..{hi}")
-    return float(v)
+def _lim(lo: float, hi: float, default: float):
+    return Field(default, ge=lo, le=hi)
 
 
-def _known(d: dict, keys: set[str], where: str) -> None:
-    bad = sorted(set(d) - keys)
-    if bad:
-        raise TaskError(f"{where}: unknown key(s) {', '.join(bad)}; known: {', '.join(sorted(keys))}")
+class _Tag(BaseModel):
+    model_config = _STRICT
+    name: str | None = None
+    size_m: Annotated[float, Field(ge=0.005, le=0.5)]
+    offset_m: Vec3 = [0.0, 0.0, 0.0]
+
+
+class _Workspace(BaseModel):
+    model_config = _STRICT
+    low: Vec3
+    high: Vec3
+    table_z: Annotated[float, Field(ge=-1.0, le=1.0)] | None = None
+
+
+class _Robot(BaseModel):
+    model_config = _STRICT
+    stiffness_trans: float = _lim(10.0, 3000.0, 1000.0)
+    stiffness_rot: float = _lim(1.0, 300.0, 35.0)
+    tcp_m: Vec3 = [0.0, 0.0, 0.28]
+    load_kg: float = _lim(0.0, 3.0, 0.87)  # the Panda's payload is 3 kg
+    load_com_m: Vec3 = [0.0, 0.0, 0.12]
+
+
+class _Execution(BaseModel):
+    model_config = _STRICT
+    speed: float = _lim(0.05, 3.0, 1.0)
+    rate_hz: float = _lim(10.0, 200.0, 50.0)
+    camera_hz: float = _lim(1.0, 90.0, 50.0)  # a D405 streams up to 90 fps
+    look_pos: Vec3 = [0.45, 0.0, 0.55]
+
+
+class _Transport(BaseModel):
+    model_config = _STRICT
+    linear: Literal["auto", "rotation", "yaw", "translation"] = "auto"
+    offset_frame: Literal["world", "linear", "tag"] = "linear"
+    orientation: Literal["jacobian", "rigid"] = "jacobian"
+    keep_z: bool = True
+
+
+class _Preflight(BaseModel):
+    model_config = _STRICT
+    sigma_contact_m: float = _lim(0.001, 1.0, 0.05)
+
+
+class _Step(BaseModel):
+    model_config = _STRICT
+    at: str | None = None
+    offset: Vec3 = [0.0, 0.0, 0.0]
+    speed: float = _lim(0.01, 1.0, 0.15)
+    buttons: list[Literal[0, 1, 2, 3]] = []
+    hold_s: float = _lim(0.0, 10.0, 0.0)
+    contact: bool = False
+    yaw_deg: float = _lim(-180.0, 180.0, 0.0)
+
+
+class _Sim(BaseModel):
+    model_config = _STRICT
+    scene: dict[str, Vec3] = {}
+    random_low: Vec2 = [0.38, -0.3]
+    random_high: Vec2 = [0.62, 0.3]
+    min_separation_m: float = _lim(0.0, 1.0, 0.15)
+    tolerance_m: float = _lim(0.001, 0.2, 0.015)
+    steps: list[_Step] = []
+    rigid: bool = False
+
+
+class _TaskFile(BaseModel):
+    model_config = _STRICT
+    name: Annotated[str, Field(min_length=1, max_length=100)]
+    description: str = ""
+    tags: dict[str, _Tag]
+    workspace: _Workspace
+    robot: _Robot = _Robot()
+    execution: _Execution = _Execution()
+    transport: _Transport = _Transport()
+    preflight: _Preflight = _Preflight()
+    sim: _Sim | None = None
+
+
+_FIX = {
+    "missing": "add it",
+    "extra_forbidden": "remove it or check its spelling",
+    "finite_number": "give a finite number",
+    "bool_type": "write true or false (no quotes)",
+    "list_type": "give a list of numbers",
+    "too_short": "give more values",
+    "too_long": "give fewer values",
+}
+
+
+def _where(loc: tuple) -> str:
+    out = ""
+    if len(loc) >= 2 and loc[0] == "tags":
+        out, loc = f"[tags.{loc[1]}]", loc[2:]
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif not out:
+            out = f"[{part}]" if part not in ("name", "description") else str(part)
+        else:
+            out += f".{part}"
+    return out
+
+
+def _explain(path: str, err: ValidationError, model: type[BaseModel]) -> str:
+    msgs = []
+    for e in err.errors(include_url=False)[:4]:
+        loc = tuple(e["loc"])
+        # a tuple's items are numbered, a dict's keys are names: keep the key, drop the
+        # type name pydantic adds for a union member
+        loc = tuple(p for p in loc if not (isinstance(p, str) and p in ("float", "str", "_Tag", "_Step")))
+        where = _where(loc)
+        known = ""
+        if e["type"] == "extra_forbidden" and len(loc) >= 1:
+            known = _known_keys(model, loc[:-1])
+        value = "" if e["type"] == "missing" else f" = {str(e.get('input'))[:60]!r}"
+        fix = _FIX.get(e["type"], "")
+        msg = e["msg"].lower().replace("a valid dictionary or instance of _step", "a table {at, offset, speed, ...}")
+        msg = msg.replace("a valid dictionary or instance of _tag", "a table {name, size_m, offset_m}")
+        msgs.append(f"{where}{value}: {msg}" + (f"; {fix}" if fix else "") + (f" ({known})" if known else ""))
+    more = len(err.errors()) - len(msgs)
+    return f"{path} {'; '.join(msgs)}" + (f"; and {more} more" if more > 0 else "")
+
+
+def _known_keys(model: type[BaseModel], loc: tuple) -> str:
+    m: Any = model
+    for part in loc:
+        if isinstance(part, int) or m is None:
+            continue
+        f = getattr(m, "model_fields", {}).get(part)
+        if f is None:
+            if m is _TaskFile or part.isdigit() or m in (_Tag,):
+                continue
+            # a dict of tags or steps: the value model
+            continue
+        ann = f.annotation
+        sub = [a for a in getattr(ann, "__args__", (ann,)) if isinstance(a, type) and issubclass(a, BaseModel)]
+        if not sub and getattr(ann, "__args__", None):
+            for a in ann.__args__:
+                sub += [b for b in getattr(a, "__args__", ()) if isinstance(b, type) and issubclass(b, BaseModel)]
+        m = sub[0] if sub else None
+    if m is None or not hasattr(m, "model_fields"):
+        return ""
+    return "known: " + ", ".join(m.model_fields)
 
 
 def load(path_or_name: str) -> Task:
@@ -139,116 +275,137 @@ def load(path_or_name: str) -> Task:
         else:
             examples = ", ".join(sorted(f[:-5] for f in os.listdir(TASKS_DIR) if f.endswith(".toml")))
             raise TaskError(f"task {path_or_name!r} not found: give a TOML file or one of the examples ({examples})")
-    with open(path, "rb") as f:
-        raw = f.read()
     try:
-        d = tomllib.loads(raw.decode())
+        text = read_text(path, "task file", 1024 * 1024)
+    except InputError as e:
+        raise TaskError(str(e)) from None
+    try:
+        d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise TaskError(f"{path} is not valid TOML: {e}") from None
-    _known(d, {"name", "description", "tags", "workspace", "robot", "execution", "transport", "preflight", "sim"}, path)
-    if "name" not in d or not isinstance(d["name"], str):
-        raise TaskError(f"{path}: missing key 'name' (a string)")
-    tags = {}
-    if not isinstance(d.get("tags"), dict) or not d["tags"]:
+    if "tags" in d and (not isinstance(d["tags"], dict) or not d["tags"]):
+        raise TaskError(f"{path}: [tags] is empty: list each AprilTag as [tags.ID] with name and size_m")
+    if "tags" not in d:
         raise TaskError(f"{path}: [tags] is missing: list each AprilTag as [tags.ID] with name and size_m")
-    for k, v in d["tags"].items():
-        where = f"{path} [tags.{k}]"
-        try:
-            tid = int(k)
-        except ValueError:
-            raise TaskError(f"{where}: tag keys are AprilTag ids (numbers), got {k!r}") from None
-        if not isinstance(v, dict):
-            raise TaskError(f"{where}: give name and size_m")
-        _known(v, {"name", "size_m", "offset_m"}, where)
-        size = _num(v, "size_m", where, -1.0, 0.005, 0.5) if "size_m" in v else None
-        if size is None:
-            raise TaskError(f"{where}: missing size_m, the black square's edge in metres (the platform's tags: 0.02)")
-        tags[tid] = Tag(tid, str(v.get("name", f"tag{tid}")), size, _vec(v, "offset_m", 3, where, [0, 0, 0]))
-    ws = d.get("workspace", {})
-    _known(ws, {"low", "high", "table_z"}, f"{path} [workspace]")
+    try:
+        f = _TaskFile.model_validate(d)
+    except ValidationError as e:
+        raise TaskError(_explain(path, e, _TaskFile)) from None
+    tags = {}
+    for k, v in f.tags.items():
+        if not k.isdigit() or not 0 <= int(k) <= MAX_TAG_ID:
+            raise TaskError(f"{path} [tags.{k}]: tag keys are AprilTag ids, whole numbers 0..{MAX_TAG_ID} (tag36h11: 0..586)")
+        tid = int(k)
+        tags[tid] = Tag(tid, v.name or f"tag{tid}", v.size_m, np.array(v.offset_m, dtype=float))
+    names = [t.name for t in tags.values()]
+    if len(set(names)) != len(names):
+        raise TaskError(f"{path} [tags]: two tags are named alike ({', '.join(names)}); give each its own name")
+    ws, r, ex, tr = f.workspace, f.robot, f.execution, f.transport
     task = Task(
-        d["name"],
+        f.name,
         path,
         tags,
-        _vec(ws, "low", 3, f"{path} [workspace]"),
-        _vec(ws, "high", 3, f"{path} [workspace]"),
-        text=raw.decode(),
+        np.array(ws.low, dtype=float),
+        np.array(ws.high, dtype=float),
+        stiffness_trans=r.stiffness_trans,
+        stiffness_rot=r.stiffness_rot,
+        tcp_m=np.array(r.tcp_m, dtype=float),
+        load_kg=r.load_kg,
+        load_com_m=np.array(r.load_com_m, dtype=float),
+        speed=ex.speed,
+        rate_hz=ex.rate_hz,
+        camera_hz=ex.camera_hz,
+        look_pos=np.array(ex.look_pos, dtype=float),
+        table_z=ws.table_z,
+        linear=tr.linear,
+        offset_frame=tr.offset_frame,
+        orientation=tr.orientation,
+        keep_z=tr.keep_z,
+        sigma_contact_m=f.preflight.sigma_contact_m,
+        text=text,
     )
-    if np.any(task.workspace_low >= task.workspace_high):
-        raise TaskError(f"{path} [workspace]: low must be below high on every axis")
-    if "table_z" in ws:
-        task.table_z = _num(ws, "table_z", f"{path} [workspace]", 0.0, -1.0, 1.0)
-    r = d.get("robot", {})
-    _known(r, {"stiffness_trans", "stiffness_rot", "tcp_m", "load_kg", "load_com_m"}, f"{path} [robot]")
-    task.stiffness_trans = _num(r, "stiffness_trans", f"{path} [robot]", 1000.0, 10.0, 3000.0)
-    task.stiffness_rot = _num(r, "stiffness_rot", f"{path} [robot]", 35.0, 1.0, 300.0)
-    task.tcp_m = _vec(r, "tcp_m", 3, f"{path} [robot]", [0, 0, 0.28])
-    task.load_kg = _num(r, "load_kg", f"{path} [robot]", 0.87, 0.0, 3.0)
-    task.load_com_m = _vec(r, "load_com_m", 3, f"{path} [robot]", [0, 0, 0.12])
-    ex = d.get("execution", {})
-    _known(ex, {"speed", "rate_hz", "camera_hz", "look_pos"}, f"{path} [execution]")
-    task.speed = _num(ex, "speed", f"{path} [execution]", 1.0, 0.05, 3.0)
-    task.rate_hz = _num(ex, "rate_hz", f"{path} [execution]", 50.0, 10.0, 200.0)
-    task.camera_hz = _num(ex, "camera_hz", f"{path} [execution]", 50.0, 1.0, 90.0)  # a D405 streams up to 90 fps
-    task.look_pos = _vec(ex, "look_pos", 3, f"{path} [execution]", [0.45, 0.0, 0.55])
-    t = d.get("transport", {})
-    _known(t, {"linear", "offset_frame", "orientation", "keep_z"}, f"{path} [transport]")
-    task.linear = t.get("linear", "auto")
-    if task.linear not in ("auto", "rotation", "yaw", "translation"):
-        raise TaskError(f"{path} [transport].linear = {task.linear!r}: use auto, rotation, yaw or translation")
-    task.offset_frame = t.get("offset_frame", "linear")
-    if task.offset_frame not in ("world", "linear", "tag"):
-        raise TaskError(f"{path} [transport].offset_frame = {task.offset_frame!r}: use world, linear or tag")
-    task.orientation = t.get("orientation", "jacobian")
-    if task.orientation not in ("jacobian", "rigid"):
-        raise TaskError(f"{path} [transport].orientation = {task.orientation!r}: use jacobian or rigid")
-    task.keep_z = bool(t.get("keep_z", True))
-    p = d.get("preflight", {})
-    _known(p, {"sigma_contact_m"}, f"{path} [preflight]")
-    task.sigma_contact_m = _num(p, "sigma_contact_m", f"{path} [preflight]", 0.05, 0.001, 1.0)
-    s = d.get("sim", {})
-    if s:
-        _parse_sim(task, s, f"{path} [sim]")
+    _physical(task, path)
+    if f.sim is not None:
+        _parse_sim(task, f.sim, f"{path} [sim]")
     return task
 
 
-def _parse_sim(task: Task, s: dict, where: str) -> None:
-    _known(s, {"scene", "random_low", "random_high", "min_separation_m", "tolerance_m", "steps", "rigid"}, where)
-    task.sim_rigid = bool(s.get("rigid", False))
+# The Panda's and FR3's reach: 0.855 m from the shoulder (joint 2, 0.333 m above the base);
+# a box around it for the workspace and every position a task names
+_REACH_LOW = np.array([-0.9, -0.9, -0.4])
+_REACH_HIGH = np.array([0.9, 0.9, 1.2])
+_SHOULDER = np.array([0.0, 0.0, 0.333])
+
+
+def _physical(task: Task, path: str) -> None:
+    """What types and ranges cannot say: positions the arm can reach, above the table, a
+    tool point and load on the tool, offsets of the size of an object."""
+    lo, hi = task.workspace_low, task.workspace_high
+    if np.any(lo >= hi):
+        raise TaskError(f"{path} [workspace]: low {lo.tolist()} must be below high {hi.tolist()} on every axis")
+    if np.any(lo < _REACH_LOW) or np.any(hi > _REACH_HIGH):
+        raise TaskError(
+            f"{path} [workspace]: {lo.tolist()}..{hi.tolist()} m leaves what the arm can reach "
+            f"({_REACH_LOW.tolist()}..{_REACH_HIGH.tolist()} m in panda_link0): give the box the path must keep to"
+        )
+    if task.table_z is not None and not lo[2] - 0.1 <= task.table_z <= hi[2]:
+        raise TaskError(
+            f"{path} [workspace].table_z = {task.table_z}: the table must be within 0.1 m below the workspace's low z "
+            f"({lo[2]}) and below its high z ({hi[2]})"
+        )
+    tcp = float(np.linalg.norm(task.tcp_m))
+    if tcp > 0.5:
+        raise TaskError(
+            f"{path} [robot].tcp_m = {task.tcp_m.tolist()}: {tcp:.2f} m from the flange; the soft arm's tip is 0..0.5 m"
+        )
+    if np.linalg.norm(task.load_com_m) > 0.5:
+        raise TaskError(
+            f"{path} [robot].load_com_m = {task.load_com_m.tolist()}: the load's centre of mass must be within 0.5 m of the flange"
+        )
+    look = task.look_pos
+    floor = task.table_z if task.table_z is not None else lo[2]
+    if look[2] < floor + 0.15:
+        raise TaskError(
+            f"{path} [execution].look_pos = {look.tolist()}: the tool point would be {(look[2] - floor) * 1000:.0f} mm from "
+            f"the table (z {floor}, negative: below it); the camera looks from 0.15 m or more above it (the examples: z 0.40)"
+        )
+    if np.any(look < lo) or np.any(look > hi):
+        raise TaskError(f"{path} [execution].look_pos = {look.tolist()} is outside [workspace] {lo.tolist()}..{hi.tolist()}")
+    if np.linalg.norm(look - _SHOULDER) > 0.855 + tcp:
+        raise TaskError(
+            f"{path} [execution].look_pos = {look.tolist()} is {np.linalg.norm(look - _SHOULDER):.2f} m from the shoulder: "
+            f"beyond the arm's reach (0.855 m plus the {tcp:.2f} m tool)"
+        )
+    for tid, tag in task.tags.items():
+        if np.linalg.norm(tag.offset_m) > 0.3:
+            raise TaskError(
+                f"{path} [tags.{tid}].offset_m = {tag.offset_m.tolist()}: a keypoint 0.3 m or more from its tag is not on the object"
+            )
+
+
+def _parse_sim(task: Task, s: _Sim, where: str) -> None:
+    task.sim_rigid = s.rigid
     names = {t.name: i for i, t in task.tags.items()}
-    for k in s.get("scene", {}):
+    for k, v in s.scene.items():
         if k not in names:
             raise TaskError(f"{where}.scene: {k!r} is not a tag name ({', '.join(names)})")
-        task.sim_scene[names[k]] = _vec(s["scene"], k, 3, f"{where}.scene")
+        task.sim_scene[names[k]] = np.array(v, dtype=float)
     missing = set(task.tags) - set(task.sim_scene)
     if missing:
         raise TaskError(
             f"{where}.scene: give a demonstration position [x, y, yaw_deg] for {', '.join(task.tags[i].name for i in sorted(missing))}"
         )
-    task.sim_random_low = _vec(s, "random_low", 2, where, [0.38, -0.3])
-    task.sim_random_high = _vec(s, "random_high", 2, where, [0.62, 0.3])
-    task.sim_min_separation_m = _num(s, "min_separation_m", where, 0.15, 0.0, 1.0)
-    task.sim_tolerance_m = _num(s, "tolerance_m", where, 0.015, 0.001, 0.2)
-    steps = s.get("steps", [])
-    if not steps:
+    task.sim_random_low = np.array(s.random_low, dtype=float)
+    task.sim_random_high = np.array(s.random_high, dtype=float)
+    if np.any(task.sim_random_low >= task.sim_random_high):
+        raise TaskError(f"{where}: random_low {list(s.random_low)} must be below random_high {list(s.random_high)}")
+    task.sim_min_separation_m = s.min_separation_m
+    task.sim_tolerance_m = s.tolerance_m
+    if not s.steps:
         raise TaskError(f"{where}: give the demonstrator's [[sim.steps]]")
-    for i, st in enumerate(steps):
-        w = f"{where}.steps[{i}]"
-        _known(st, {"at", "offset", "speed", "buttons", "hold_s", "contact", "yaw_deg"}, w)
-        at = st.get("at")
-        if at is not None and at not in names:
-            raise TaskError(f"{w}.at = {at!r} is not a tag name ({', '.join(names)})")
-        b = st.get("buttons", [])
-        if not isinstance(b, list) or any(x not in (0, 1, 2, 3) for x in b):
-            raise TaskError(f"{w}.buttons must list button numbers 0..3, got {b!r}")
+    for i, st in enumerate(s.steps):
+        if st.at is not None and st.at not in names:
+            raise TaskError(f"{where}.steps[{i}].at = {st.at!r} is not a tag name ({', '.join(names)})")
         task.sim_steps.append(
-            SimStep(
-                at,
-                _vec(st, "offset", 3, w, [0, 0, 0]),
-                _num(st, "speed", w, 0.15, 0.01, 1.0),
-                b,
-                _num(st, "hold_s", w, 0.0, 0.0, 10.0),
-                bool(st.get("contact", False)),
-                _num(st, "yaw_deg", w, 0.0, -180, 180),
-            )
+            SimStep(st.at, np.array(st.offset, dtype=float), st.speed, list(st.buttons), st.hold_s, st.contact, st.yaw_deg)
         )

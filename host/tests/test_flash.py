@@ -62,4 +62,6 @@ def test_missing_board_says_what_to_check(tmp_path):
         text=True,
         timeout=60,
     )
-    assert r.returncode != 0 and "did not answer HELLO" in r.stderr
+    # --verify-only flashes nothing: the message must not say it did
+    assert r.returncode != 0 and "no board answered HELLO" in r.stderr and "nothing was flashed" in r.stderr
+    assert "after flashing" not in r.stderr and ".." not in r.stderr

@@ -47,6 +47,26 @@ def test_setup_refuses_with_torque_on_unless_forced(port):
     assert bus.servo(7).model_number == 1020 and 2 not in bus.servos
 
 
+def test_setup_refuses_what_would_break_the_bus_and_writes_nothing(port):
+    link, bus = port
+    before = {i: bytes(bus.servo(i).mem[:64]) for i in (1, 2)}  # EEPROM (RAM moves with the physics)
+    with pytest.raises(ServoToolError, match="id 2 is already on the bus"):
+        setup(link, 57600, 1, new_id=2)
+    with pytest.raises(ServoToolError, match=r"--shutdown 999 is outside 0..255"):
+        setup(link, 57600, 1, shutdown=999)
+    with pytest.raises(ServoToolError, match=r"--pwm-limit 5000 is outside 0..885"):
+        setup(link, 57600, 1, pwm_limit=5000)
+    with pytest.raises(ServoToolError, match="not a Dynamixel rate"):
+        setup(link, 57600, 1, mode=16, new_baud=12345)
+    # refused before the first write: the control tables are as they were
+    assert {i: bytes(bus.servo(i).mem[:64]) for i in (1, 2)} == before
+    assert sorted(bus.servos) == [1, 2]
+    # what is written is read back, and said
+    done = setup(link, 57600, 2, shutdown=20, new_id=5)
+    assert "shutdown mask 0x14 = 20 (read back 20)" in done and "id 2 -> 5 (read back at 5: 5)" in done
+    assert bus.servo(5).get("shutdown") == 20
+
+
 def test_info_dumps_the_table(port):
     link, _ = port
     rows = {r[0]: r for r in info(link, 57600, 1)}

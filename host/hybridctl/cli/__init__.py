@@ -43,8 +43,19 @@ for _command in (
 
 
 def main() -> None:
+    import os
+
     try:
         cli()
+    except Exception as e:  # noqa: BLE001 - the last resort: every input has its own check before this
+        if os.environ.get("HYBRIDCTL_DEBUG"):
+            raise
+        click.echo(
+            f"Error: internal error ({type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}). This is a bug in "
+            "hybridctl, not in your input: please report it with the command (HYBRIDCTL_DEBUG=1 shows the traceback)",
+            err=True,
+        )
+        raise SystemExit(1) from None
     finally:
         # the AprilTag library's noise, counted while detecting, said once (where it ran)
         tags = sys.modules.get("hybridctl.perception.tags")

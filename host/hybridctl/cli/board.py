@@ -98,7 +98,7 @@ def flash_cmd(port: str, dry_run: bool, verify_only: bool) -> None:
         if dry_run:
             click.echo("  then: HELLO, checking firmware version, protocol version and schema hash")
             return
-        h = verify(port)
+        h = verify(port, flashed=not verify_only)
     except (FlashError, SchemaMismatch) as e:
         raise click.ClickException(str(e)) from None
     from protocol import codec as C

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from .errors import session_errors
+from .params import SPEED, Finite
 
 
 def _rig_options(fn):
@@ -32,6 +33,22 @@ def _rig_options(fn):
     return fn
 
 
+def _check_recording(output: str, inputs: tuple = (), force: bool = False, interactive: bool = False) -> None:
+    """Before the rig opens: the recording can be written, and an existing one is replaced
+    only with --force or a yes (asked now, not after recording)."""
+    import os
+
+    from ..checks import InputError, check_output
+
+    try:
+        check_output(output, "the recording", inputs, suffixes=[".mcap"])
+        if os.path.exists(output) and not force:
+            if not (interactive and click.confirm(f"{output} exists: replace it?", default=False)):
+                check_output(output, "the recording", replace=False)
+    except InputError as e:
+        raise click.ClickException(str(e)) from None
+
+
 def _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, scene="demo"):
     from ..devices import open_rig
     from ..task import load
@@ -43,10 +60,13 @@ def _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibrati
 @click.command("teach")
 @_rig_options
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="the recording to write (.mcap)")
-@click.option("--max-s", type=float, default=300.0, show_default=True, help="stop after this long at the latest")
+@click.option(
+    "--max-s", type=Finite(1.0, 7200.0, "s"), default=300.0, show_default=True, help="stop after this long at the latest"
+)
 @click.option("--yes", is_flag=True, help="keep the recording without asking")
+@click.option("--force", is_flag=True, help="replace OUTPUT if it exists (else: asked before recording, or refused)")
 @session_errors
-def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, output, max_s, yes) -> None:
+def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, output, max_s, yes, force) -> None:
     """Record one demonstration: source keypoints, then poses, tendons and tags at 50 Hz.
 
     On hardware: move the arm by hand, pull the tendons with the buttons; stop with Enter
@@ -58,6 +78,7 @@ def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibrati
 
     from ..teach import teach
 
+    _check_recording(output, force=force or yes, interactive=sys.stdin.isatty())
     task, rig = _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed)
     stop = threading.Event()
     with rig:
@@ -99,7 +120,7 @@ def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibrati
     help="demonstration(s); the one needing the least re-targeting is used",
 )
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="record the run (.mcap)")
-@click.option("--speed", type=float, help="speed factor (default: the task's)")
+@click.option("--speed", type=SPEED, help="speed factor (default: the task's)")
 @click.option(
     "--scene",
     type=click.Choice(["random", "demo"]),
@@ -109,15 +130,40 @@ def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibrati
 )
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="write the transport's plot before running")
 @click.option("--yes", is_flag=True, help="run without asking for confirmation")
+@click.option("--force", is_flag=True, help="replace the recording OUTPUT if it exists")
 @session_errors
 def run_cmd(
-    task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, demo_paths, output, speed, scene, plot_path, yes
+    task_name,
+    sim,
+    runtime,
+    board_port,
+    robot_host,
+    camera,
+    calibration,
+    seed,
+    demo_paths,
+    output,
+    speed,
+    scene,
+    plot_path,
+    yes,
+    force,
 ) -> None:
     """Repeat a taught skill in the scene in front of the robot."""
     import sys
 
+    from ..checks import InputError, check_output
     from ..demos import load_demo
     from ..run import RunRefused, run
+    from .transport import PLOT_SUFFIXES
+
+    if output:
+        _check_recording(output, demo_paths, force=force, interactive=sys.stdin.isatty() and not yes)
+    if plot_path:
+        try:
+            check_output(plot_path, "the plot", (*demo_paths, output), suffixes=PLOT_SUFFIXES)
+        except InputError as e:
+            raise click.ClickException(str(e)) from None
 
     demos = [load_demo(p) for p in demo_paths]
     task, rig = _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, scene)
@@ -163,17 +209,25 @@ def run_cmd(
 
 @click.command("demo")
 @click.option("--task", "task_name", default="stack", show_default=True)
-@click.option("--runs", type=int, default=5, show_default=True)
+@click.option("--runs", type=click.IntRange(1, 1000), default=5, show_default=True)
 @click.option("--out", "out_dir", default="demo-out", show_default=True, type=click.Path(file_okay=False))
 @click.option("--seed", type=int, default=1, show_default=True)
 @click.option("--runtime", type=click.Choice(["cpython", "micropython"]), default="micropython", show_default=True)
 @session_errors
 def demo_cmd(task_name, runs, out_dir, seed, runtime) -> None:
     """Teach a skill on the simulated rig, run it in new random scenes, print the results."""
+    import os
+
     from ..demo import demo
     from ..task import load
 
     task = load(task_name)
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as e:
+        raise click.ClickException(f"cannot create the output folder {out_dir}: {e.strerror}") from None
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise click.ClickException(f"the output folder {out_dir} is not writable by this user")
     ok, _rows = demo(task, out_dir, runs, seed, runtime, echo=click.echo)
     if not ok:
         raise SystemExit(1)

@@ -16,3 +16,4 @@ def doctor_cmd() -> None:
         bad += not ok
     if bad:
         click.echo(f"{bad} item(s) to look at before using real hardware (the simulated rig needs none of them)")
+        raise SystemExit(1)

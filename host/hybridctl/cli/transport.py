@@ -6,6 +6,11 @@ import sys
 
 import click
 
+from .params import RATE, SEED_RATE, SPEED
+
+# what matplotlib writes (its savefig refuses the rest, after all the work)
+PLOT_SUFFIXES = [".png", ".pdf", ".svg", ".jpg", ".jpeg", ".tif", ".tiff", ".webp", ".eps", ".ps"]
+
 
 @click.command("transport")
 @click.argument("demos", nargs=-1, required=True, type=click.Path(dir_okay=False))
@@ -13,9 +18,9 @@ import click
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="trajectory to write (CSV)")
 @click.option("--source", "source_path", type=click.Path(dir_okay=False), help="source keypoints (JSON), overriding the demo's")
 @click.option("--trial", help="which trial of a seed keypoints.json to use as targets")
-@click.option("--rate", type=float, help="sample rate of a seed .npz demonstration (Hz); it stores no timestamps")
-@click.option("--out-rate", type=float, default=50.0, show_default=True, help="execution rate to resample at (Hz)")
-@click.option("--speed", type=float, default=1.0, show_default=True, help="speed factor: 1.5 runs 1.5x faster")
+@click.option("--rate", type=SEED_RATE, help="sample rate of a seed .npz demonstration (Hz); it stores no timestamps")
+@click.option("--out-rate", type=RATE, default=50.0, show_default=True, help="execution rate to resample at (Hz)")
+@click.option("--speed", type=SPEED, default=1.0, show_default=True, help="speed factor: 1.5 runs 1.5x faster")
 @click.option(
     "--linear",
     type=click.Choice(["auto", "rotation", "yaw", "translation"]),
@@ -77,14 +82,23 @@ def transport_cmd(
     re-targeting is used. The output CSV has t,x,y,z,qx,qy,qz,qw,l1,l2,sigma_m."""
     import numpy as np
 
+    from ..checks import InputError, check_output, write_failed
     from ..demos import load_demo
     from ..robot.model import ARMS
+    from ..run import widest_tendon_limits_m
     from ..transport import Options, TransportError, choose_demo, load_keypoints, preflight, transport, write_csv
 
     try:
+        inputs = [*demos, targets_path, source_path]
+        check_output(output, "the trajectory", inputs, suffixes=[".csv"])
+        if plot_path:
+            check_output(plot_path, "the plot", inputs + [output], suffixes=PLOT_SUFFIXES)
         source = load_keypoints(source_path, source=True) if source_path else None
         targets = load_keypoints(targets_path, trial=trial)
         loaded = [load_demo(p, source, rate) for p in demos]
+        for d in loaded:
+            if d.meta.get("damage"):
+                click.echo(d.meta["damage"], err=True)
         opts = Options(
             linear=linear, keep_z=keep_z, offset_frame=offset_frame, orientation=orientation, speed=speed, rate=out_rate
         )
@@ -93,19 +107,25 @@ def transport_cmd(
             for name, v in scores:
                 click.echo(f"  {name}: re-targeting {v * 1000:.1f} mm" + ("  <- chosen" if name == demo.name else ""), err=True)
         res = transport(demo, targets, opts)
-    except TransportError as e:
+    except (TransportError, InputError) as e:
         raise click.ClickException(str(e)) from None
-    write_csv(output, res)
+    try:
+        write_csv(output, res)
+    except OSError as e:
+        raise click.ClickException(str(write_failed(output, "the trajectory", e))) from None
     for n in res.notes:
         click.echo(n, err=True)
     if timing:
         click.echo(" ".join(f"{k}={v:.3f}" for k, v in res.timing_ms.items()), err=True)
     ctl = preflight.Controller(ARMS[arm], tcp=np.array([0.0, 0.0, tcp_z]))
-    rep = preflight.check(res, speed=speed, controller=ctl)
+    rep = preflight.check(res, speed=speed, controller=ctl, tendon_limits_m=widest_tendon_limits_m())
     if plot_path:
         from ..transport.plot import plot_transport
 
-        plot_transport(demo, res, plot_path, joints=rep.joints)
+        try:
+            plot_transport(demo, res, plot_path, joints=rep.joints)
+        except OSError as e:
+            raise click.ClickException(str(write_failed(plot_path, "the plot", e))) from None
     click.echo(
         f"wrote {output}: {len(res.t)} samples at {out_rate:g} Hz, {res.t[-1]:.2f} s, det J >= {res.det_min:.3f}", err=True
     )

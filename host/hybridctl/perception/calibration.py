@@ -49,6 +49,80 @@ class View:
         return average(self.detections, len(self.detections)).T
 
 
+def view_to_json(v: View) -> dict:
+    """One view as JSON (a line of the calibration's journal)."""
+    return {
+        "base_T_ee": [np.asarray(T).tolist() for T in v.base_T_ee],
+        "detections": [
+            {
+                "tag_id": d.tag_id,
+                "T": np.asarray(d.T).tolist(),
+                "size_m": d.size_m,
+                "decision_margin": d.decision_margin,
+                "hamming": d.hamming,
+                "pose_err": d.pose_err,
+                "center_px": list(d.center_px),
+                "t": d.t,
+                "corners_px": None if d.corners_px is None else np.asarray(d.corners_px).tolist(),
+            }
+            for d in v.detections
+        ],
+    }
+
+
+def view_from_json(o: dict) -> View:
+    dets = [
+        Detection(
+            int(d["tag_id"]),
+            np.array(d["T"], dtype=float).reshape(4, 4),
+            float(d["size_m"]),
+            float(d["decision_margin"]),
+            int(d["hamming"]),
+            float(d["pose_err"]),
+            (float(d["center_px"][0]), float(d["center_px"][1])),
+            float(d["t"]),
+            None if d["corners_px"] is None else np.array(d["corners_px"], dtype=float).reshape(4, 2),
+        )
+        for d in o["detections"]
+    ]
+    return View([np.array(T, dtype=float).reshape(4, 4) for T in o["base_T_ee"]], dets)
+
+
+class Journal:
+    """The views of a calibration, each appended (and flushed to disk) as it is taken, so
+    that an interrupted calibration resumes where it stopped (`hybridctl calibrate --resume`)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def load(self) -> list[View]:
+        import json
+
+        views = []
+        try:
+            with open(self.path, encoding="utf-8") as f:
+                for line in f:
+                    if not line.strip():
+                        continue
+                    try:
+                        views.append(view_from_json(json.loads(line)))
+                    except (ValueError, KeyError, TypeError, IndexError):
+                        # the last line of an interrupted write: what came before is kept
+                        break
+        except FileNotFoundError:
+            return []
+        return views
+
+    def append(self, v: View) -> None:
+        import json
+        import os
+
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(view_to_json(v)) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
 def _rt(T: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 

@@ -17,6 +17,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from ..checks import MAX_IMAGE_PIXELS, MIN_IMAGE_SIDE
 from ..geometry import Intrinsics
 from .tags import PerceptionError
 
@@ -231,6 +232,29 @@ def record(path: str, camera: Camera, frames: int, fps: int = 30) -> int:
     return n
 
 
+def _check_image_file(path: str) -> None:
+    """The image's size from its header, before decoding it: a 20000x20000 PNG would take
+    4.6 GB and 25 s to decode only to be refused (checks.MAX_IMAGE_PIXELS)."""
+    from PIL import Image, UnidentifiedImageError
+
+    bomb = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None  # only the header is read here; the size is judged below
+    try:
+        with Image.open(path) as im:
+            w, h = im.size
+    except FileNotFoundError:
+        raise PerceptionError(f"the image {path} does not exist") from None
+    except (UnidentifiedImageError, OSError):
+        raise PerceptionError(f"cannot read the image {path}: is it a PNG or JPEG file?") from None
+    finally:
+        Image.MAX_IMAGE_PIXELS = bomb
+    if w * h > MAX_IMAGE_PIXELS or min(w, h) < MIN_IMAGE_SIDE:
+        raise PerceptionError(
+            f"the image {path} is {w}x{h} px: the tag detector takes {MIN_IMAGE_SIDE} px or more on each side and at most "
+            f"{MAX_IMAGE_PIXELS / 1e6:.1f} MP (a D405 frame is 640x480 or 1280x720)"
+        )
+
+
 class ImageCamera(Camera):
     """Frames from image files (PNG, JPEG), one per grab, with the given intrinsics."""
 
@@ -243,6 +267,7 @@ class ImageCamera(Camera):
         self.serial = "images"
         self.images = []
         for p in paths:
+            _check_image_file(p)
             img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
             if img is None:
                 raise PerceptionError(f"cannot read the image {p}: is it a PNG or JPEG file?")

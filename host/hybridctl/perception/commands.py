@@ -16,7 +16,7 @@ from ..robot.base import Robot
 from ..task import TaskError
 from ..task import load as load_task
 from ..transport.core import Keypoint
-from .calibration import View, capture, load_calibration, rotation_deg
+from .calibration import Journal, View, capture, load_calibration, rotation_deg
 from .camera import Camera, RealSenseCamera
 from .tags import DetectConfig, PerceptionError, TagDetector, keypoints_from_frames
 
@@ -120,13 +120,18 @@ def calibrate_by_hand(
     size_m: float,
     prompt: Callable[[str], str],
     log: Callable[[str], None] = print,
+    journal: Journal | None = None,
 ) -> list[View]:
-    """The person moves the arm (teaching mode) to each pose and presses Enter."""
+    """The person moves the arm (teaching mode) to each pose and presses Enter. With a
+    journal, the views it holds come first, and each new one is written to it as it is
+    taken."""
     det = TagDetector()
-    views: list[View] = []
+    views: list[View] = journal.load() if journal is not None else []
+    if views:
+        log(f"resuming: {len(views)} pose(s) from {journal.path if journal else ''}")
     try:
         robot.teaching(True)
-        i = 0
+        i = len(views)
         while i < poses:
             ans = prompt(
                 f"pose {i + 1}/{poses}: move the arm so the camera sees tag {tag_id} from a new direction "
@@ -143,6 +148,8 @@ def calibrate_by_hand(
                 continue
             log(f"  pose {i + 1}: tag seen in {len(v.detections)}/{frames} frames")
             views.append(v)
+            if journal is not None:
+                journal.append(v)
             i += 1
     finally:
         robot.teaching(False)

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import MAX_IMAGE_PIXELS, MIN_IMAGE_SIDE
 from ..geometry import Intrinsics, matrix_to_quat, quat_to_matrix
 from ..transport.core import Keypoint
 
@@ -151,6 +152,8 @@ class TagDetector:
         self.family = family
         self.min_margin = min_margin
         self.max_hamming = max_hamming
+        if family not in FAMILIES:
+            raise PerceptionError(f"unknown tag family {family!r}: use one of {', '.join(FAMILIES)} (the platform's: tag36h11)")
         self.det = make_detector(
             families=family, nthreads=nthreads, quad_decimate=quad_decimate, quad_sigma=quad_sigma, refine_edges=1
         )
@@ -165,8 +168,7 @@ class TagDetector:
         default_size: float | None = None,
         t: float = 0.0,
     ) -> list[Detection]:
-        if gray.dtype != np.uint8 or gray.ndim != 2:
-            raise PerceptionError(f"the detector needs an 8-bit grey image, got {gray.dtype} with shape {gray.shape}")
+        check_image(gray)
         sizes = sizes or {}
         if not sizes and not default_size:
             raise PerceptionError("no tag size: give the tags' sizes in the task config, or --tag-size METRES")
@@ -349,6 +351,37 @@ def to_keypoints(
     return out
 
 
+# the families pupil-apriltags 1.0.4 builds (its Detector raises a bare Exception on others)
+FAMILIES = (
+    "tag36h11",
+    "tag25h9",
+    "tag16h5",
+    "tagCircle21h7",
+    "tagCircle49h12",
+    "tagStandard41h12",
+    "tagStandard52h13",
+    "tagCustom48h12",
+)
+
+
+def check_image(gray: np.ndarray) -> None:
+    """What the C detector can take without crashing: 8-bit grey, 16 px or more a side,
+    at most 16.8 megapixels (checks.MIN_IMAGE_SIDE, MAX_IMAGE_PIXELS)."""
+    if gray.dtype != np.uint8 or gray.ndim != 2:
+        raise PerceptionError(f"the detector needs an 8-bit grey image, got {gray.dtype} with shape {gray.shape}")
+    h, w = gray.shape
+    if min(h, w) < MIN_IMAGE_SIDE:
+        raise PerceptionError(
+            f"the image is {w}x{h} px: the tag detector needs at least {MIN_IMAGE_SIDE} px on each side "
+            "(a D405 frame is 640x480 or 1280x720); is it the right file?"
+        )
+    if h * w > MAX_IMAGE_PIXELS:
+        raise PerceptionError(
+            f"the image is {w}x{h} px ({h * w / 1e6:.0f} MP), more than the {MAX_IMAGE_PIXELS / 1e6:.1f} MP the detector "
+            "is given: scale it down (a D405 frame is 1280x720 at most)"
+        )
+
+
 # families probed when the expected tags are missing; not tagStandard52h13, whose decoder
 # takes 18 s to build
 OTHER_FAMILIES = ("tag25h9", "tag16h5", "tagStandard41h12", "tagCircle21h7")
@@ -380,6 +413,7 @@ def probe_families(gray: np.ndarray, family: str = "tag36h11") -> dict[str, list
         try:
             if fam not in _PROBES:
                 _PROBES[fam] = make_detector(families=fam, quad_decimate=1.0)
+            check_image(gray)
             found = _PROBES[fam].detect(gray)  # type: ignore[attr-defined]
         except (RuntimeError, ValueError):  # pragma: no cover - a family the build lacks
             continue

@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .. import checks
 from ..geometry import (
     det3,
     matrix_to_quat,
@@ -76,6 +77,13 @@ class Demo:
             )
         if not np.all(np.isfinite(self.pos)) or not np.all(np.isfinite(self.quat)):
             raise TransportError(f"demo {self.name} contains NaN or infinite poses")
+        bad = ~np.all(np.isfinite(self.tendon), axis=1)
+        if bad.any():
+            i = int(np.nonzero(bad)[0][0])
+            raise TransportError(
+                f"demo {self.name}: the tendon references hold NaN or infinite values in {int(bad.sum())} samples, the "
+                f"first at sample {i} (t = {self.t[i]:.2f} s): record it again or repair the file"
+            )
 
 
 @dataclass
@@ -255,13 +263,27 @@ def fit_linear(S: np.ndarray, T: np.ndarray, mode: LinearMode = "auto", collinea
     return LinearMap(R, ct - R @ cs, mode)
 
 
+def check_timing(demo: Demo, opts: Options) -> None:
+    """The speed factor and the execution rate make a run: finite, the rate one an arm's
+    loop can take, and at least a second of motion left (checks.MIN_MOTION_S)."""
+    lo, hi = checks.MIN_RATE_HZ, checks.MAX_RATE_HZ
+    if isinstance(opts.rate, bool) or not isinstance(opts.rate, (int, float)) or not lo <= opts.rate <= hi:
+        raise TransportError(f"execution rate {opts.rate} Hz is outside {lo:g}..{hi:g} Hz: the arm adapters stream at 50 Hz")
+    if isinstance(opts.speed, bool) or not isinstance(opts.speed, (int, float)) or not 0.05 <= opts.speed <= 10.0:
+        raise TransportError(f"speed factor {opts.speed} is outside 0.05..10 (1 runs as taught, 1.5 the paper's dynamic grasp)")
+    length = float(demo.t[-1] - demo.t[0])
+    if length / opts.speed < checks.MIN_MOTION_S:
+        fastest = length / checks.MIN_MOTION_S
+        raise TransportError(
+            f"at speed {opts.speed:g} the {length:.2f} s demonstration {demo.name} lasts {length / opts.speed:.2f} s: less "
+            f"than {checks.MIN_MOTION_S:g} s of motion is no run; use a speed of at most {fastest:.2f}"
+        )
+
+
 def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) -> Result:
     """Warp the whole demonstration onto the target keypoints."""
     opts = opts or Options()
-    if not opts.speed > 0:
-        raise TransportError(f"speed factor must be positive, got {opts.speed}")
-    if not opts.rate > 0:
-        raise TransportError(f"execution rate must be positive, got {opts.rate}")
+    check_timing(demo, opts)
     notes: list[str] = []
     t0 = time.perf_counter()
     pairs = match_keypoints(demo.source, targets)

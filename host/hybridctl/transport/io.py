@@ -10,13 +10,14 @@ must be given). Keypoint files: a JSON list of `{"tag_id", "position_m",
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
+import zipfile
 from typing import Any
 
 import numpy as np
 
+from ..checks import MAX_DEMO_BYTES, MAX_DEMO_SAMPLES, InputError, read_json, read_text
 from .core import Demo, Keypoint, Result, TransportError
 
 CSV_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw", "l1", "l2")
@@ -25,39 +26,64 @@ TICKS_PER_TURN = 4096  # Dynamixel MX/X series (e-manual: Present Position, 0.08
 DEFAULT_PULLEY_RADIUS_M = 0.01
 
 
+def _numbers(v: Any, n: int) -> np.ndarray | None:
+    """v as n finite numbers (JSON numbers, not strings or booleans), or None."""
+    if not isinstance(v, list) or len(v) != n or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+        return None
+    a = np.asarray(v, dtype=float)
+    return a if np.all(np.isfinite(a)) else None
+
+
+MAX_TAG_ID = 48713  # tagStandard52h13, the largest family pupil-apriltags reads (tag36h11: 0..586)
+
+
 def keypoint_from_json(obj: Any, where: str) -> Keypoint:
     """One keypoint of a JSON file: {"tag_id", "position_m", "orientation_xyzw"?, "name"?, ...}."""
     if not isinstance(obj, dict) or "tag_id" not in obj or "position_m" not in obj:
         raise TransportError(f"{where}: a keypoint needs 'tag_id' and 'position_m', got {str(obj)[:80]}")
-    pos = np.asarray(obj["position_m"], dtype=float)
-    if pos.shape != (3,) or not np.all(np.isfinite(pos)):
-        raise TransportError(f"{where}: tag {obj['tag_id']} position_m must be three finite numbers (metres)")
+    tid = obj["tag_id"]
+    if isinstance(tid, bool) or not isinstance(tid, int) or not 0 <= tid <= MAX_TAG_ID:
+        raise TransportError(
+            f"{where}: tag_id = {str(tid)[:40]!r} must be a whole number 0..{MAX_TAG_ID} (an AprilTag id, e.g. 13)"
+        )
+    pos = _numbers(obj["position_m"], 3)
+    if pos is None or np.abs(pos).max() > 10.0:
+        raise TransportError(
+            f"{where}: tag {tid} position_m = {str(obj['position_m'])[:60]} must be three finite numbers within 10 m (metres)"
+        )
     q = obj.get("orientation_xyzw")
     quat = None
     if q is not None:
-        quat = np.asarray(q, dtype=float)
-        if quat.shape != (4,) or not math.isclose(float(np.linalg.norm(quat)), 1.0, abs_tol=1e-3):
-            raise TransportError(f"{where}: tag {obj['tag_id']} orientation_xyzw must be a unit quaternion (x, y, z, w)")
+        quat = _numbers(q, 4)
+        if quat is None or not math.isclose(float(np.linalg.norm(quat)), 1.0, abs_tol=1e-3):
+            raise TransportError(f"{where}: tag {tid} orientation_xyzw must be a unit quaternion (x, y, z, w)")
+    name = obj.get("name")
+    if name is not None and not isinstance(name, str):
+        raise TransportError(f"{where}: tag {tid} name must be a string, got {str(name)[:40]!r}")
     extra = {k: v for k, v in obj.items() if k not in ("tag_id", "position_m", "orientation_xyzw", "name")}
-    return Keypoint(int(obj["tag_id"]), pos, quat, obj.get("name"), extra)
+    return Keypoint(tid, pos, quat, name, extra)
 
 
 def load_keypoints(path: str, trial: str | None = None, source: bool = False) -> list[Keypoint]:
     """Keypoints from a JSON list, or from a seed keypoints.json (source, or one trial's targets)."""
     try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
-        raise TransportError(f"keypoint file {path} does not exist") from None
-    except json.JSONDecodeError as e:
-        raise TransportError(f"{path} is not valid JSON: {e}") from None
+        data = read_json(path, "keypoint file")
+    except InputError as e:
+        raise TransportError(str(e)) from None
     if isinstance(data, dict) and "keypoints" in data and isinstance(data["keypoints"], list):
         data = data["keypoints"]  # `hybridctl detect --json` output
     if isinstance(data, dict) and ("source_keypoints" in data or "targets" in data):
         if source:
             data = data.get("source_keypoints", [])
         else:
-            trials = {t["trial"]: t["keypoints"] for t in data.get("targets", [])}
+            targets = data.get("targets", [])
+            if not isinstance(targets, list) or not all(
+                isinstance(t, dict) and isinstance(t.get("trial"), str) and isinstance(t.get("keypoints"), list) for t in targets
+            ):
+                raise TransportError(
+                    f'{path}: \'targets\' must be a list of {{"trial": NAME, "keypoints": [...]}} (the seed keypoints.json layout)'
+                )
+            trials = {t["trial"]: t["keypoints"] for t in targets}
             if trial is None:
                 raise TransportError(f"{path} holds several trials ({', '.join(trials) or 'none'}): choose one with --trial")
             if trial not in trials:
@@ -65,7 +91,20 @@ def load_keypoints(path: str, trial: str | None = None, source: bool = False) ->
             data = trials[trial]
     if not isinstance(data, list):
         raise TransportError(f"{path}: expected a JSON list of keypoints")
-    return [keypoint_from_json(o, path) for o in data]
+    kps = [keypoint_from_json(o, f"{path} keypoint {i}") for i, o in enumerate(data)]
+    ids = [k.tag_id for k in kps]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise TransportError(f"{path}: tag {', '.join(map(str, dup))} appears more than once; keep one keypoint per tag")
+    return kps
+
+
+def _is_float(v: str) -> bool:
+    try:
+        float(v)
+    except ValueError:
+        return False
+    return True
 
 
 def load_demo(
@@ -85,10 +124,29 @@ def load_demo(
                 f"{path}: the seed .npz layout stores no timestamps; give the sample rate with --rate HZ "
                 "(the platform's README says 50 Hz, its scripts suggest 20 Hz; preflight catches a wrong guess)"
             )
-        d = np.load(path, allow_pickle=False)
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 1.0 <= rate <= 1000.0:
+            raise TransportError(f"--rate {rate}: the seed recording's sample rate must be 1..1000 Hz (the platform's: 20)")
+        if os.path.getsize(path) > MAX_DEMO_BYTES:
+            raise TransportError(f"{path} is larger than {MAX_DEMO_BYTES // 2**20} MB; is it the right file?")
+        try:
+            d = np.load(path, allow_pickle=False)
+            files = d.files
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise TransportError(f"{path} is not a readable .npz ({e}); is it the seed layout?") from None
         for key in ("position_m", "orientation_wxyz", "tendon_ticks"):
-            if key not in d.files:
-                raise TransportError(f"{path} has no array {key!r}; it has {', '.join(d.files)}")
+            if key not in files:
+                raise TransportError(
+                    f"{path} has no array {key!r}; it has {', '.join(files) or 'none'} (the seed layout: position_m, orientation_wxyz, tendon_ticks)"
+                )
+        for key, cols in (("position_m", 3), ("orientation_wxyz", 4), ("tendon_ticks", 2)):
+            try:
+                shape = d[key].shape
+            except ValueError as e:  # an object array: allow_pickle=False refuses it
+                raise TransportError(
+                    f"{path}: {key} cannot be read without unpickling ({e}); it is not the seed layout"
+                ) from None
+            if len(shape) != 2 or shape[1] != cols or shape[0] > MAX_DEMO_SAMPLES:
+                raise TransportError(f"{path}: {key} has shape {shape}, expected (N, {cols}) with N <= {MAX_DEMO_SAMPLES}")
         pos = np.asarray(d["position_m"], dtype=float)
         wxyz = np.asarray(d["orientation_wxyz"], dtype=float)
         quat = np.column_stack([wxyz[:, 1:], wxyz[:, :1]])
@@ -101,16 +159,40 @@ def load_demo(
             t, pos, quat, tendon, source, name, {"format": "seed-npz", "rate_hz": rate, "pulley_radius_m": pulley_radius_m}
         )
     if ext == ".csv":
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-        if not rows or tuple(c.strip() for c in rows[0][: len(CSV_COLUMNS)]) != CSV_COLUMNS:
-            raise TransportError(f"{path}: the first line must be the header {','.join(CSV_COLUMNS)}")
         try:
-            a = np.array([[float(v) for v in r[: len(CSV_COLUMNS)]] for r in rows[1:] if r], dtype=float)
-        except ValueError as e:
-            raise TransportError(f"{path}: {e}") from None
-        if a.ndim != 2 or a.shape[0] < 2:
+            text = read_text(path, "demonstration", MAX_DEMO_BYTES)
+        except InputError as e:
+            raise TransportError(str(e)) from None
+        rows = csv.reader(text.splitlines())
+        header = next(rows, None)
+        if not header or tuple(c.strip() for c in header[: len(CSV_COLUMNS)]) != CSV_COLUMNS:
+            raise TransportError(f"{path}: the first line must be the header {','.join(CSV_COLUMNS)}")
+        vals = []
+        for line, r in enumerate(rows, start=2):
+            if not r:
+                continue
+            if len(r) < len(CSV_COLUMNS):
+                raise TransportError(
+                    f"{path} line {line}: {len(r)} fields, the header has {len(CSV_COLUMNS)} ({','.join(CSV_COLUMNS)})"
+                )
+            try:
+                vals.append([float(v) for v in r[: len(CSV_COLUMNS)]])
+            except ValueError:
+                bad = next(v for v in r[: len(CSV_COLUMNS)] if not _is_float(v))
+                raise TransportError(f"{path} line {line}: {bad[:40]!r} is not a number") from None
+            if len(vals) > MAX_DEMO_SAMPLES:
+                raise TransportError(f"{path}: more than {MAX_DEMO_SAMPLES} samples (2 h at 50 Hz); is it the right file?")
+        a = np.array(vals, dtype=float).reshape(-1, len(CSV_COLUMNS))
+        if a.shape[0] < 2:
             raise TransportError(f"{path}: needs at least two samples")
+        bad_rows = ~np.all(np.isfinite(a), axis=1)
+        if bad_rows.any():
+            i = int(np.nonzero(bad_rows)[0][0])
+            col = CSV_COLUMNS[int(np.nonzero(~np.isfinite(a[i]))[0][0])]
+            raise TransportError(
+                f"{path} line {i + 2}: {col} = {a[i, CSV_COLUMNS.index(col)]} ({int(bad_rows.sum())} rows hold NaN or "
+                "infinite values): repair or drop those rows"
+            )
         return Demo(a[:, 0] - a[0, 0], a[:, 1:4], a[:, 4:8], a[:, 8:10], source or [], name, {"format": "csv"})
     raise TransportError(f"{path}: unknown demonstration format {ext!r}; use .mcap (hybridctl teach), .csv or a seed .npz")
 
