@@ -1,0 +1,315 @@
+"""The physics of the simulated rig in MuJoCo: the flange under Cartesian impedance, the
+tendon-driven soft arm, the table and the objects (issue 15; first part).
+
+The flange is a free body of the impedance model's effective mass and inertia
+(robot/model.py: 3 kg, 0.05 kg m^2) pulled to the commanded pose by the Cartesian
+impedance law both arm adapters run (force K (x_d - x) - D v, torque K_r e_R - D_r w,
+critically damped, K = the task's stiffness: 1000 N/m and 35 Nm/rad by default), applied
+each physics step as an external wrench, with the flange's and the soft arm's weight
+compensated as libfranka compensates a configured load. Why a flange body rather than the
+7-joint arm: what the soft arm and the objects feel from the Panda under impedance control
+is this spring and damper at the flange; the joints' own limits and reach are judged by
+preflight along the whole path (robot/model.py) before anything runs, and a 7-joint model
+would add 7 bodies of contact-free inertia and the arm's null-space behaviour, which no
+task here depends on.
+
+The soft arm as the paper gives it: 380 mm long, tapering from 35 mm to 7 mm in diameter,
+cast in Ecoflex 00-50. Material (Smooth-On's technical bulletin for Ecoflex 00-50):
+- Young's modulus E = 83 kPa: the bulletin's 100 % modulus, 12 psi; silicone elastomers of
+  this hardness are close to linear up to that strain, so it stands for the small-strain
+  modulus (measured values for Ecoflex 00-50 in the literature lie between 50 and 100 kPa).
+- density 1070 kg/m^3 (specific gravity 1.07);
+- Poisson's ratio 0.49 (nearly incompressible), so the shear modulus G = E / (2 (1 + nu)).
+- friction 1.0 against the objects (silicone rubber on plastic: 0.8-1.2).
+It is a chain of SEGMENTS capsules, each hung from the previous one by two bending hinges
+(stiffness E I / l, l the segment's length, I = pi r^4 / 4 at its mid radius) and one twisting hinge
+(G J / l, J = pi r^4 / 2), with Kelvin-Voigt damping (stiffness x 10 ms: the rubber's
+viscous loss, which also keeps the chain quiet at the 0.5 ms step); each segment's mass is
+that of its frustum of rubber (not the capsule's, whose end caps would double the mass at
+the base). Two tendons run through sites at 0.6 r from the axis on either side (+x: tendon
+1, -x: tendon 2) in every segment, from the flange to an anchor in the last segment.
+
+The servo pulls a tendon through an inextensible cable on a pulley: the cable is a stiff
+spring that can only pull (CABLE_N_M; tension = k max(0, L - L_cmd), L_cmd = rest length -
+pulled length), so the tension the physics produces is what loads the motor.
+
+What it shows (tests/test_physics.py, tools/bench_physics.py): held level at a 500th of
+gravity the tip deflects as the chain's own statics say (within 2 %) and 18 % more than the
+continuous tapered Euler-Bernoulli cantilever (the lumping's first-order error: 38 / 18 / 9 %
+at 10 / 20 / 40 segments); at full gravity this arm cannot hold itself level (the tip
+hangs 345 mm below the flange); a pulled tendon curls the arm towards its side, mostly near
+the tip (the moment T d falls with the radius, the stiffness with its fourth power).
+
+Not modelled yet (issue 15 lists them): the servos' own dynamics in the loop (here the
+pulled length is commanded directly, and the firmware does not drive it), the cups and
+walls, the camera seeing the physics' objects, success criteria, and `hybridctl demo` on
+this world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import quat_to_matrix
+from ..robot.model import IMPEDANCE_INERTIA_KG_M2, IMPEDANCE_MASS_KG
+
+# Ecoflex 00-50 (Smooth-On technical bulletin): see the module's header
+E_PA = 83e3
+DENSITY = 1070.0
+POISSON = 0.49
+G_PA = E_PA / (2 * (1 + POISSON))
+RUBBER_FRICTION = 1.0
+VISCOUS_S = 0.01  # Kelvin-Voigt: damping = stiffness x this
+CABLE_N_M = 4000.0  # the tendon cable and its routing: stiff, pull only
+CABLE_DAMPING = 5.0  # N s/m along the cable
+# kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
+# (1e-9) is too small for the solver at 0.5 ms; 1e-8 changes no static shape
+ARMATURE = 1e-8
+TIMESTEP_S = 0.0005
+DOWN_XYZW = np.array([1.0, 0.0, 0.0, 0.0])  # the flange's z (and the soft arm) pointing down
+GRAVITY = 9.81
+
+
+@dataclass
+class SoftArmSpec:
+    length_m: float = 0.38
+    base_diameter_m: float = 0.035
+    tip_diameter_m: float = 0.007
+    segments: int = 20
+    channel_offset: float = 0.6  # the tendon channels' distance from the axis, x the local radius
+    e_pa: float = E_PA
+    density: float = DENSITY
+
+    def radius(self, s: float) -> float:
+        """Radius at arc length s from the base."""
+        a, b = self.base_diameter_m / 2, self.tip_diameter_m / 2
+        return a + (b - a) * s / self.length_m
+
+    @property
+    def seg_len(self) -> float:
+        return self.length_m / self.segments
+
+    def segment(self, i: int) -> tuple[float, float, float]:
+        """(mid radius, mass, bending stiffness N m/rad) of segment i."""
+        seg = self.seg_len
+        ra, rb = self.radius(i * seg), self.radius((i + 1) * seg)
+        rm = (ra + rb) / 2
+        mass = self.density * math.pi * seg * (ra * ra + ra * rb + rb * rb) / 3
+        k_bend = self.e_pa * (math.pi * rm**4 / 4) / seg
+        return rm, mass, k_bend
+
+    def mass(self) -> float:
+        return sum(self.segment(i)[1] for i in range(self.segments))
+
+
+@dataclass
+class CylinderSpec:
+    """A free cylinder standing on the table (the paper's objects: 6.5-8 cm, 75-300 g)."""
+
+    name: str
+    x: float
+    y: float
+    diameter_m: float = 0.07
+    height_m: float = 0.12
+    mass_kg: float = 0.15
+    friction: float = 0.6
+
+
+@dataclass
+class WorldSpec:
+    arm: SoftArmSpec = field(default_factory=SoftArmSpec)
+    objects: list[CylinderSpec] = field(default_factory=list)
+    k_trans: float = 1000.0
+    k_rot: float = 35.0
+    gravity: float = GRAVITY
+    table_z: float = 0.0
+    # Kelvin-Voigt damping time of the rubber (s): its low modes are nearly undamped at 10
+    # ms (a swaying arm); a statics test raises it to settle fast, which changes no shape
+    viscous_s: float = VISCOUS_S
+
+
+def mjcf(spec: WorldSpec) -> str:
+    """The world as MJCF (MuJoCo's XML), written from the spec: nothing is downloaded."""
+    arm = spec.arm
+    seg = arm.seg_len
+    body = ""
+    close = ""
+    for i in range(arm.segments):
+        rm, mass, kb = arm.segment(i)
+        kt = G_PA * (math.pi * rm**4 / 2) / seg
+        off = arm.channel_offset * rm
+        pos = "0 0 0" if i == 0 else f"0 0 {seg:.6f}"
+        body += (
+            f'<body name="seg{i}" pos="{pos}">'
+            f'<joint name="bx{i}" type="hinge" axis="1 0 0" armature="{ARMATURE}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
+            f'<joint name="by{i}" type="hinge" axis="0 1 0" armature="{ARMATURE}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
+            f'<joint name="tz{i}" type="hinge" axis="0 0 1" armature="{ARMATURE}" stiffness="{kt:.6g}" damping="{kt * spec.viscous_s:.6g}"/>'
+            f'<geom name="g{i}" type="capsule" fromto="0 0 0 0 0 {seg:.6f}" size="{rm:.6f}" mass="{mass:.6g}" '
+            f'friction="{RUBBER_FRICTION} 0.005 0.0001" contype="2" conaffinity="1" rgba="0.95 0.55 0.45 1"/>'
+            f'<site name="s1_{i}" pos="{off:.6f} 0 {seg / 2:.6f}" size="0.001"/>'
+            f'<site name="s2_{i}" pos="{-off:.6f} 0 {seg / 2:.6f}" size="0.001"/>'
+        )
+        close += "</body>"
+    r0 = arm.radius(0.0) * arm.channel_offset
+    objs = ""
+    for o in spec.objects:
+        objs += (
+            f'<body name="{o.name}" pos="{o.x} {o.y} {spec.table_z + o.height_m / 2}"><freejoint/>'
+            f'<geom type="cylinder" size="{o.diameter_m / 2} {o.height_m / 2}" mass="{o.mass_kg}" '
+            f'friction="{o.friction} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.8 0.1 0.1 1"/></body>'
+        )
+    tendons = ""
+    for k in (1, 2):
+        sites = "".join(f'<site site="s{k}_{i}"/>' for i in range(arm.segments))
+        tendons += f'<spatial name="t{k}" width="0.0008"><site site="f{k}"/>{sites}</spatial>'
+    act = "".join(
+        f'<position name="a{k}" tendon="t{k}" kp="{CABLE_N_M}" kv="{CABLE_DAMPING}" ctrllimited="false" forcelimited="true" forcerange="-400 0"/>'
+        for k in (1, 2)
+    )
+    return f"""<mujoco model="hybridctl">
+  <option timestep="{TIMESTEP_S}" gravity="0 0 {-spec.gravity}" integrator="implicitfast" cone="elliptic"/>
+  <worldbody>
+    <geom name="table" type="plane" pos="0 0 {spec.table_z}" size="2 2 0.1" friction="0.6 0.005 0.0001" contype="1" conaffinity="3"/>
+    <body name="flange" pos="0.5 0 0.6">
+      <freejoint name="flange"/>
+      <inertial pos="0 0 0" mass="{IMPEDANCE_MASS_KG}" diaginertia="{IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2}"/>
+      <geom type="cylinder" size="0.03 0.005" pos="0 0 -0.006" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
+      <site name="f1" pos="{r0:.6f} 0 -0.002" size="0.001"/>
+      <site name="f2" pos="{-r0:.6f} 0 -0.002" size="0.001"/>
+      {body}{close}
+    </body>
+    {objs}
+  </worldbody>
+  <contact><exclude body1="flange" body2="seg0"/></contact>
+  <tendon>{tendons}</tendon>
+  <actuator>{act}</actuator>
+</mujoco>"""
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """The rotation vector of R (axis x angle)."""
+    c = max(-1.0, min(1.0, (np.trace(R) - 1) / 2))
+    ang = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if ang < 1e-9:
+        return 0.5 * v
+    s = math.sin(ang)
+    if s < 1e-6:  # a half turn: the axis from the symmetric part
+        B = (R + np.eye(3)) / 2
+        k = int(np.argmax(np.diag(B)))
+        axis = B[:, k] / np.linalg.norm(B[:, k])
+        return axis * ang
+    return v * (ang / (2 * s))
+
+
+class PhysicsWorld:
+    """The world stepped at 2 kHz: the flange held to a commanded pose by the impedance, the
+    tendons pulled by given lengths."""
+
+    def __init__(self, spec: WorldSpec | None = None) -> None:
+        import mujoco
+
+        self.mj = mujoco
+        self.spec = spec or WorldSpec()
+        self.model = mujoco.MjModel.from_xml_string(mjcf(self.spec))
+        self.data = mujoco.MjData(self.model)
+        self.flange = self.model.body("flange").id
+        self.tip = self.model.body(f"seg{self.spec.arm.segments - 1}").id
+        m = IMPEDANCE_MASS_KG
+        self.k_t, self.d_t = self.spec.k_trans, 2 * math.sqrt(self.spec.k_trans * m)
+        self.k_r, self.d_r = self.spec.k_rot, 2 * math.sqrt(self.spec.k_rot * IMPEDANCE_INERTIA_KG_M2)
+        # what the controller's gravity compensation holds up: the flange and the soft arm
+        self.comp_n = (m + self.spec.arm.mass()) * self.spec.gravity
+        mujoco.mj_forward(self.model, self.data)
+        self.rest = np.array([self.data.ten_length[0], self.data.ten_length[1]])
+        self.target_pos = np.array(self.data.xpos[self.flange])
+        self.target_R = np.array(self.data.xmat[self.flange]).reshape(3, 3)
+        self.pull = np.zeros(2)
+        self.place(self.target_pos, DOWN_XYZW)
+
+    def place(self, pos, quat_xyzw) -> None:
+        """Put the flange at a pose, the arm straight and everything at rest (and command
+        the flange there)."""
+        q = self.data.qpos
+        q[:] = self.model.qpos0
+        q[:3] = pos
+        x, y, z, w = (float(v) for v in quat_xyzw)
+        q[3:7] = [w, x, y, z]
+        self.data.qvel[:] = 0
+        self.mj.mj_forward(self.model, self.data)
+        self.rest = np.array([self.data.ten_length[0], self.data.ten_length[1]])
+        self.set_target(pos, quat_xyzw)
+        self.set_pull(self.pull)
+
+    def set_target(self, pos, quat_xyzw) -> None:
+        self.target_pos = np.asarray(pos, dtype=float)
+        self.target_R = quat_to_matrix(np.asarray(quat_xyzw, dtype=float))
+
+    def set_pull(self, pulled_m) -> None:
+        """How far each servo has pulled its tendon in from the rest length (m); negative
+        values give slack."""
+        self.pull = np.asarray(pulled_m, dtype=float)
+        self.data.ctrl[:2] = self.rest - self.pull
+
+    def _impedance(self) -> None:
+        d, b = self.data, self.flange
+        x = d.xpos[b]
+        R = d.xmat[b].reshape(3, 3)
+        v = d.qvel[:3]
+        w_local = d.qvel[3:6]  # a free joint's angular velocity is in the body frame
+        w = R @ w_local
+        f = self.k_t * (self.target_pos - x) - self.d_t * v
+        f[2] += self.comp_n
+        tau = self.k_r * _rotvec(self.target_R @ R.T) - self.d_r * w
+        d.xfrc_applied[b, :3] = f
+        d.xfrc_applied[b, 3:] = tau
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self._impedance()
+            self.mj.mj_step(self.model, self.data)
+
+    def run(self, seconds: float) -> None:
+        self.step(int(round(seconds / self.model.opt.timestep)))
+
+    # ---- what the rig reads ---------------------------------------------------------------
+
+    def tip_pos(self) -> np.ndarray:
+        """The soft arm's tip: the end of its last segment."""
+        R = self.data.xmat[self.tip].reshape(3, 3)
+        return self.data.xpos[self.tip] + R[:, 2] * self.spec.arm.seg_len
+
+    def flange_pos(self) -> np.ndarray:
+        return np.array(self.data.xpos[self.flange])
+
+    def tension(self) -> np.ndarray:
+        """Each tendon's tension (N, >= 0): what its servo's pulley is loaded with."""
+        return -np.array(self.data.actuator_force[:2])
+
+    def body_pos(self, name: str) -> np.ndarray:
+        return np.array(self.data.xpos[self.model.body(name).id])
+
+    def state(self) -> np.ndarray:
+        return np.concatenate([self.data.qpos, self.data.qvel])
+
+
+def cantilever_tip_deflection(arm: SoftArmSpec, gravity: float = GRAVITY, n: int = 4000) -> float:
+    """The tip deflection of the tapered arm held horizontal under its own weight, by
+    Euler-Bernoulli beam theory (small deflections): w'' = M(x) / (E I(x)), clamped at the
+    base, M(x) the moment of the weight beyond x. Integrated numerically."""
+    L = arm.length_m
+    x = np.linspace(0.0, L, n + 1)
+    r = np.array([arm.radius(v) for v in x])
+    q = arm.density * math.pi * r**2 * gravity  # weight per length, N/m
+    EI = arm.e_pa * math.pi * r**4 / 4
+    # M(x) = int_x^L q(s) (s - x) ds, from the shear V(x) = int_x^L q: M' = -V
+    dx = L / n
+    V = np.concatenate([np.cumsum((q[::-1][1:] + q[::-1][:-1]) / 2 * dx)[::-1], [0.0]])
+    M = np.concatenate([np.cumsum((V[::-1][1:] + V[::-1][:-1]) / 2 * dx)[::-1], [0.0]])
+    curv = M / EI
+    slope = np.concatenate([[0.0], np.cumsum((curv[1:] + curv[:-1]) / 2 * dx)])
+    w = np.concatenate([[0.0], np.cumsum((slope[1:] + slope[:-1]) / 2 * dx)])
+    return float(w[-1])
