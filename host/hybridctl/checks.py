@@ -54,7 +54,8 @@ def number(value: Any, name: str, lo: float, hi: float, unit: str = "", fix: str
     return v
 
 
-def _size_check(path: str, what: str, max_bytes: int) -> None:
+def size_ok(path: str, what: str, max_bytes: int) -> None:
+    """The file exists, is a file, and is at most max_bytes."""
     try:
         size = os.path.getsize(path)
     except FileNotFoundError:
@@ -72,7 +73,7 @@ def _size_check(path: str, what: str, max_bytes: int) -> None:
 
 def read_text(path: str, what: str, max_bytes: int) -> str:
     """A UTF-8 text file of at most max_bytes."""
-    _size_check(path, what, max_bytes)
+    size_ok(path, what, max_bytes)
     try:
         with open(path, "rb") as f:
             raw = f.read()

@@ -280,6 +280,24 @@ def test_bad_csv_demonstrations_are_refused(files, tmp_path, text, name):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "raw,name",
+    [
+        (HEADER.encode() + b"0,0.4,0,0.3,1,0,0,0,0,\xe9\n", "UTF-8"),
+        (HEADER.encode() + b"1" * 200000 + b",0,0,0,0,0,0,1,0,0\n", "field larger"),
+    ],
+)
+def test_csv_that_is_no_text_or_no_csv(files, tmp_path, raw, name):
+    bad = tmp_path / "bad.csv"
+    bad.write_bytes(raw)
+    out = tmp_path / "o.csv"
+    refused(
+        invoke("transport", str(bad), "--source", str(files / "src.json"), "--targets", str(files / "tgt.json"), "-o", str(out)),
+        name,
+    )
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("tendon_m", ["5", "-5", "2"])
 def test_tendon_references_beyond_any_board_are_refused(files, tmp_path, tendon_m):
     bad = tmp_path / "big.csv"

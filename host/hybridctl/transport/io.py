@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..checks import MAX_DEMO_BYTES, MAX_DEMO_SAMPLES, InputError, read_json, read_text
+from ..checks import MAX_DEMO_BYTES, MAX_DEMO_SAMPLES, InputError, read_json, size_ok
 from .core import Demo, Keypoint, Result, TransportError
 
 CSV_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw", "l1", "l2")
@@ -160,41 +160,51 @@ def load_demo(
         )
     if ext == ".csv":
         try:
-            text = read_text(path, "demonstration", MAX_DEMO_BYTES)
+            size_ok(path, "demonstration", MAX_DEMO_BYTES)
+            with open(path, newline="", encoding="utf-8") as f:
+                return _read_csv(path, csv.reader(f), source, name)
         except InputError as e:
             raise TransportError(str(e)) from None
-        rows = csv.reader(text.splitlines())
-        header = next(rows, None)
-        if not header or tuple(c.strip() for c in header[: len(CSV_COLUMNS)]) != CSV_COLUMNS:
-            raise TransportError(f"{path}: the first line must be the header {','.join(CSV_COLUMNS)}")
-        vals = []
-        for line, r in enumerate(rows, start=2):
-            if not r:
-                continue
-            if len(r) < len(CSV_COLUMNS):
-                raise TransportError(
-                    f"{path} line {line}: {len(r)} fields, the header has {len(CSV_COLUMNS)} ({','.join(CSV_COLUMNS)})"
-                )
-            try:
-                vals.append([float(v) for v in r[: len(CSV_COLUMNS)]])
-            except ValueError:
-                bad = next(v for v in r[: len(CSV_COLUMNS)] if not _is_float(v))
-                raise TransportError(f"{path} line {line}: {bad[:40]!r} is not a number") from None
-            if len(vals) > MAX_DEMO_SAMPLES:
-                raise TransportError(f"{path}: more than {MAX_DEMO_SAMPLES} samples (2 h at 50 Hz); is it the right file?")
-        a = np.array(vals, dtype=float).reshape(-1, len(CSV_COLUMNS))
-        if a.shape[0] < 2:
-            raise TransportError(f"{path}: needs at least two samples")
-        bad_rows = ~np.all(np.isfinite(a), axis=1)
-        if bad_rows.any():
-            i = int(np.nonzero(bad_rows)[0][0])
-            col = CSV_COLUMNS[int(np.nonzero(~np.isfinite(a[i]))[0][0])]
-            raise TransportError(
-                f"{path} line {i + 2}: {col} = {a[i, CSV_COLUMNS.index(col)]} ({int(bad_rows.sum())} rows hold NaN or "
-                "infinite values): repair or drop those rows"
-            )
-        return Demo(a[:, 0] - a[0, 0], a[:, 1:4], a[:, 4:8], a[:, 8:10], source or [], name, {"format": "csv"})
+        except UnicodeDecodeError:
+            raise TransportError(f"{path} is not UTF-8 text: save it as UTF-8") from None
+        except csv.Error as e:
+            raise TransportError(f"{path} is not a CSV of numbers ({e})") from None
     raise TransportError(f"{path}: unknown demonstration format {ext!r}; use .mcap (hybridctl teach), .csv or a seed .npz")
+
+
+def _read_csv(path: str, rows: Any, source: list[Keypoint] | None, name: str) -> Demo:
+    """The rows of a demonstration CSV, streamed (a file of millions of rows stops at the
+    sample limit, not after reading it all)."""
+    header = next(rows, None)
+    if not header or tuple(c.strip() for c in header[: len(CSV_COLUMNS)]) != CSV_COLUMNS:
+        raise TransportError(f"{path}: the first line must be the header {','.join(CSV_COLUMNS)}")
+    vals = []
+    for line, r in enumerate(rows, start=2):
+        if not r:
+            continue
+        if len(r) < len(CSV_COLUMNS):
+            raise TransportError(
+                f"{path} line {line}: {len(r)} fields, the header has {len(CSV_COLUMNS)} ({','.join(CSV_COLUMNS)})"
+            )
+        try:
+            vals.append([float(v) for v in r[: len(CSV_COLUMNS)]])
+        except ValueError:
+            bad = next(v for v in r[: len(CSV_COLUMNS)] if not _is_float(v))
+            raise TransportError(f"{path} line {line}: {bad[:40]!r} is not a number") from None
+        if len(vals) > MAX_DEMO_SAMPLES:
+            raise TransportError(f"{path}: more than {MAX_DEMO_SAMPLES} samples (2 h at 50 Hz); is it the right file?")
+    a = np.array(vals, dtype=float).reshape(-1, len(CSV_COLUMNS))
+    if a.shape[0] < 2:
+        raise TransportError(f"{path}: needs at least two samples")
+    bad_rows = ~np.all(np.isfinite(a), axis=1)
+    if bad_rows.any():
+        i = int(np.nonzero(bad_rows)[0][0])
+        col = CSV_COLUMNS[int(np.nonzero(~np.isfinite(a[i]))[0][0])]
+        raise TransportError(
+            f"{path} line {i + 2}: {col} = {a[i, CSV_COLUMNS.index(col)]} ({int(bad_rows.sum())} rows hold NaN or "
+            "infinite values): repair or drop those rows"
+        )
+    return Demo(a[:, 0] - a[0, 0], a[:, 1:4], a[:, 4:8], a[:, 8:10], source or [], name, {"format": "csv"})
 
 
 def write_trajectory_csv(path: str, t, pos, quat, tendon, sigma=None) -> int:
