@@ -31,10 +31,12 @@ def _int(text, lo, hi, what):
 
 
 class EmulatedBoard:
-    def __init__(self, link, ids=(1, 2), model=30, storage=None, board_id="emu", realtime=True):
+    def __init__(self, link, ids=(1, 2), model=30, storage=None, board_id="emu", realtime=True, servos=None):
         self.clock = simhal.SimClock(realtime=realtime)
         self.ids = list(ids)
-        self.servos = servosim.SimBus([servosim.SimServo(i, model) for i in self.ids])
+        # `servos`: a bus of the caller's (the physics rig's, whose pulleys pull the physics'
+        # tendons); by default the servos pull the spring of servosim.Load
+        self.servos = servos if servos is not None else servosim.SimBus([servosim.SimServo(i, model) for i in self.ids])
         self.link = link
         self.storage = storage if storage is not None else simhal.MemStorage()
         self.board_id = board_id

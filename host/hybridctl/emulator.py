@@ -142,9 +142,14 @@ class Emulator:
         model: int = 30,
         storage_dir: str | None = None,
         control: str | None = None,
+        servos: servosim.SimBus | None = None,
     ) -> None:
         if runtime not in ("cpython", "micropython"):
             raise EmulatorError(f"unknown runtime {runtime!r}: cpython or micropython")
+        if servos is not None and runtime != "cpython":
+            # the MicroPython runtime simulates its servos in its own process
+            raise EmulatorError("a bus of the caller's (the physics rig) runs with --runtime cpython only")
+        self.bus = servos
         self.runtime = runtime
         self.ids = tuple(ids)
         self.model = model
@@ -188,7 +193,9 @@ class Emulator:
         if self.storage_dir:
             os.makedirs(self.storage_dir, exist_ok=True)
             storage = FileStorage(self.storage_dir)
-        core = self.core = EmulatedBoard(_PtyLink(self.master, self.noise), self.ids, self.model, storage, "emu-cpython")
+        core = self.core = EmulatedBoard(
+            _PtyLink(self.master, self.noise), self.ids, self.model, storage, "emu-cpython", servos=self.bus
+        )
         self.board_zero_us = core.clock.zero_wall_us
         t = threading.Thread(target=self._run_cpython, name="emulator-board", daemon=True)
         self._threads.append(t)

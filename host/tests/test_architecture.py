@@ -21,8 +21,9 @@ PACKAGES = {
 }
 # who may import the simulated world: the rig factory (the registry), the demo, the evaluation
 SIM_IMPORTERS = ("hybridctl.devices", "hybridctl.demo", "hybridctl.eval")
-# host modules that may import the firmware or its fakes: to run them, or their control tables
-FIRMWARE_IMPORTERS = ("hybridctl.emulator", "hybridctl.servo_tools")
+# host modules that may import the firmware or its fakes: to run them, or their control
+# tables; the physics rig's servo bus (its simulated servos wind the physics' tendons)
+FIRMWARE_IMPORTERS = ("hybridctl.emulator", "hybridctl.servo_tools", "hybridctl.sim.coupling")
 
 
 def _modules() -> dict[str, str]:

@@ -99,3 +99,81 @@ def test_the_same_scene_gives_the_same_outcome():
         return w.state()
 
     assert np.array_equal(once(), once())
+
+
+def _run_board(bus, tmp_path, ref_um: int, seconds: float):
+    """The real firmware (CPython runtime) with this bus; a tendon-1 reference streamed in
+    RUN at 50 Hz; the last STATE."""
+    import time
+
+    from hybridctl.board import BoardClient
+    from hybridctl.emulator import Emulator
+    from hybridctl.link import SerialLink
+
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    emu = Emulator(str(tmp_path / "board"), "cpython", servos=bus).start()
+    bus.start()
+    try:
+        assert emu.link is not None
+        with BoardClient(SerialLink(emu.link)) as b:
+            b.connect()
+            # the physics shares the board's loop thread here (4 steps of 0.5 ms each 2 ms
+            # period): allow its overruns, as the simulated rig does (sim/rig.py)
+            b.set_param("stall_ms", 500)
+            b.set_param("ref_timeout_ms", 300)
+            for e in b.drain_events():
+                assert e.name == "BOOT", e.describe()
+            b.set_mode("RUN")
+            t0 = time.perf_counter()
+            k = 0
+            while time.perf_counter() - t0 < seconds:
+                b.send_ref(ref_um, 0)
+                k += 1
+                time.sleep(max(0.0, t0 + k / 50 - time.perf_counter()))
+            s = b.state()
+            limit = b.get_param("out_limit")
+            b.set_mode("HOLD")
+        return s, limit
+    finally:
+        bus.stop()
+        emu.stop()
+
+
+def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_servo(tmp_path):
+    """Issue 15, item 3: the servo's pulley sets the tendon's length in the physics, and the
+    tension loads the motor. Free, the arm curls and the tendon follows the reference; with
+    the arm blocked, the servo stalls where the cable's tension meets the torque the
+    firmware's output limit allows, and the firmware sees it: the length short of the
+    reference, the output at its limit."""
+    from hybridctl.sim.coupling import PhysicsBus
+
+    free = P.PhysicsWorld()
+    free.place([0.5, 0.0, 0.6], P.DOWN_XYZW)
+    bus = PhysicsBus(free)
+    s, limit = _run_board(bus, tmp_path / "free", 20_000, 4.0)
+    assert s.fields["len_um"][0] == pytest.approx(20_000, abs=1_000), s.fields
+    assert bus.pulled_m()[0] == pytest.approx(0.020, abs=0.001)
+    by = [free.model.joint(f"by{i}").qposadr[0] for i in range(free.spec.arm.segments)]
+    assert math.degrees(float(free.data.qpos[by].sum())) > 90  # curled towards tendon 1
+    assert 0 < free.tension()[0] < 5.0  # a free arm takes little force
+    assert abs(s.fields["out"][0]) < limit
+
+    blocked = P.PhysicsWorld()
+    blocked.place([0.5, 0.0, 0.6], P.DOWN_XYZW)
+    blocked.block_tendon(0, 0.005)  # the arm can curl 5 mm of tendon's worth, no more
+    bus = PhysicsBus(blocked)
+    s, limit = _run_board(bus, tmp_path / "blocked", 60_000, 4.0)
+    length = s.fields["len_um"][0]
+    assert abs(s.fields["out"][0]) >= limit * 0.95, (s.fields["out"], limit)  # output at its limit
+    # stalled where the cable's tension meets what that output gives: the MX-28's stall
+    # torque (2.5 N m at 12 V, firmware/dxl/models.py) at out_limit / 885 of full PWM
+    from firmware.dxl import models
+
+    t_stall = models.model(30)["stall_torque_nm"] * limit / 885 / bus.r
+    assert length < 60_000 - 2_000, s.fields  # short of the reference
+    # the cable is stretched by what the pulley wound beyond the arm's travel, and that
+    # tension is what holds the motor (its torque at the output limit over the pulley)
+    tension = blocked.tension()[0]
+    shortened = blocked.rest[0] - blocked.data.ten_length[0]
+    assert tension == pytest.approx(P.CABLE_N_M * (bus.pulled_m()[0] - shortened), rel=0.1)
+    assert tension == pytest.approx(t_stall, rel=0.15), (tension, t_stall)

@@ -244,6 +244,14 @@ class PhysicsWorld:
         self.set_target(pos, quat_xyzw)
         self.set_pull(self.pull)
 
+    def block_tendon(self, k: int, travel_m: float) -> None:
+        """Let tendon k (0 or 1) shorten by at most travel_m from its rest length: the arm
+        stopped by something that does not give (a servo pulling further stalls). A limit
+        of the tendon's length, made stiff (5 ms)."""
+        self.model.tendon_limited[k] = 1
+        self.model.tendon_range[k] = [self.rest[k] - travel_m, 10.0]
+        self.model.tendon_solref_lim[k] = [0.005, 1.0]
+
     def set_target(self, pos, quat_xyzw) -> None:
         self.target_pos = np.asarray(pos, dtype=float)
         self.target_R = quat_to_matrix(np.asarray(quat_xyzw, dtype=float))
