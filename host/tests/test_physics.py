@@ -8,6 +8,7 @@ paper's dimensions and Ecoflex 00-50's data-sheet values.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -177,3 +178,66 @@ def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_ser
     shortened = blocked.rest[0] - blocked.data.ten_length[0]
     assert tension == pytest.approx(P.CABLE_N_M * (bus.pulled_m()[0] - shortened), rel=0.1)
     assert tension == pytest.approx(t_stall, rel=0.15), (tension, t_stall)
+
+
+# ---- the paper's success criteria, judged by the physics --------------------------------------
+
+
+def _world(*objects) -> P.PhysicsWorld:
+    w = P.PhysicsWorld(P.WorldSpec(objects=list(objects)))
+    w.place([0.2, -0.4, 0.6], P.DOWN_XYZW)  # the arm hangs out of the way
+    return w
+
+
+def test_stacking_is_judged_by_where_the_large_cup_rests():
+    from hybridctl.sim.outcomes import stacked
+
+    small = P.CupSpec("small", 0.6, 0.0, diameter_m=0.07, height_m=0.08, mass_kg=0.04)
+    on = _world(small, P.CupSpec("large", 0.6, 0.005, diameter_m=0.09, height_m=0.1, mass_kg=0.06, z=0.081))
+    o = stacked(on, "large", "small")
+    assert o.ok and o.score == 1.0 and "rests on the small one" in o.reason, o.reason
+    beside = _world(small, P.CupSpec("large", 0.72, 0.0, diameter_m=0.09, height_m=0.1, mass_kg=0.06))
+    o = stacked(beside, "large", "small")
+    assert not o.ok and "on the table, 120 mm from the small cup's axis" in o.reason, o.reason
+    # dropped half over the rim: it tips off
+    edge = _world(small, P.CupSpec("large", 0.6 + 0.05, 0.0, diameter_m=0.09, height_m=0.1, mass_kg=0.06, z=0.09))
+    o = stacked(edge, "large", "small", settle_s=1.5)
+    assert not o.ok, o.reason
+
+
+def test_pulling_is_judged_by_the_cylinder_over_the_goal():
+    from hybridctl.sim.outcomes import pulled
+
+    goal = P.MarkerSpec("goal", 0.6, 0.2)
+    o = pulled(_world(goal, P.CylinderSpec("red", 0.61, 0.21)), "red", "goal")
+    assert o.ok and "covers the goal (14 mm" in o.reason, o.reason
+    o = pulled(_world(goal, P.CylinderSpec("red", 0.6, 0.1)), "red", "goal")
+    assert not o.ok and "stopped 100 mm from the goal" in o.reason, o.reason
+
+
+def test_a_dropped_object_is_seen_as_picked_and_dropped():
+    from hybridctl.sim.outcomes import Watch, grasped, pick_and_place
+
+    goal = P.MarkerSpec("goal", 0.6, 0.2)
+    # the cylinder starts 5 cm up (as if carried) and falls away from the goal
+    w = _world(goal, P.CylinderSpec("red", 0.6, 0.0, z=0.05))
+    watch = Watch()
+    for k in range(60):
+        w.run(0.02)
+        watch.see(w, k * 0.02)
+    g = grasped(w, watch, "red")
+    assert not g.ok and re.search(r"was lifted (4[5-9]|50) mm and slipped out at t = 0\.[01] s", g.reason), g.reason
+    p = pick_and_place(w, watch, "red", "goal")
+    assert p.score == 0.5 and "picked" in p.reason, p.reason
+    # set down on the goal instead: placed
+    w = _world(goal, P.CylinderSpec("red", 0.6, 0.2, z=0.02))
+    watch = Watch()
+    for k in range(60):
+        w.run(0.02)
+        watch.see(w, k * 0.02)
+    assert pick_and_place(w, watch, "red", "goal").score == 1.0
+    # never lifted
+    w = _world(goal, P.CylinderSpec("red", 0.6, 0.0))
+    watch = Watch()
+    watch.see(w, 0.0)
+    assert pick_and_place(w, watch, "red", "goal").score == 0.0 and "never left the table" in grasped(w, watch, "red").reason

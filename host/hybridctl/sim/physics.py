@@ -40,10 +40,18 @@ at 10 / 20 / 40 segments); at full gravity this arm cannot hold itself level (th
 hangs 345 mm below the flange); a pulled tendon curls the arm towards its side, mostly near
 the tip (the moment T d falls with the radius, the stiffness with its fourth power).
 
-Not modelled yet (issue 15 lists them): the servos' own dynamics in the loop (here the
-pulled length is commanded directly, and the firmware does not drive it), the cups and
-walls, the camera seeing the physics' objects, success criteria, and `hybridctl demo` on
-this world.
+The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a base and a
+wall of boxes, flat goal markers; sim/outcomes.py judges a run by them with the paper's
+criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
+
+Not yet (issue 15): a grasp. The tip curls into a hook of about 1 cm radius, so in the
+set-ups tried (the arm hanging beside a lying 7 cm cylinder; lying on the table beside or
+past a standing one, the flange tilted 45-75 deg) it neither wraps nor lifts a 150 g
+cylinder, and strong pulls with the arm pressed on the table can make the solver diverge
+(the tension then sits at the actuator's 400 N bound). Next: a finer step or a softer cable
+in contact, the approach the seed demonstrations show, and then the walls, the camera
+seeing the physics' objects, the MicroPython runtime in the coupled loop, and `hybridctl
+demo` on this world.
 """
 
 from __future__ import annotations
@@ -116,12 +124,76 @@ class CylinderSpec:
     height_m: float = 0.12
     mass_kg: float = 0.15
     friction: float = 0.6
+    z: float | None = None  # the bottom's height (default: on the table)
+
+    def xml(self, table_z: float) -> str:
+        z = (table_z if self.z is None else self.z) + self.height_m / 2
+        return (
+            f'<body name="{self.name}" pos="{self.x} {self.y} {z}"><freejoint/>'
+            f'<geom type="cylinder" size="{self.diameter_m / 2} {self.height_m / 2}" mass="{self.mass_kg}" '
+            f'friction="{self.friction} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.8 0.1 0.1 1"/></body>'
+        )
+
+
+@dataclass
+class CupSpec:
+    """An open cup standing on the table: a base disc and a wall of WALL_PIECES boxes around
+    it (MuJoCo collides convex shapes: a hollow cup is built of them). Its body's origin is
+    the centre of its base's underside."""
+
+    name: str
+    x: float
+    y: float
+    diameter_m: float = 0.08
+    height_m: float = 0.09
+    wall_m: float = 0.003
+    mass_kg: float = 0.05
+    friction: float = 0.5
+    z: float | None = None
+    WALL_PIECES = 16
+
+    def xml(self, table_z: float) -> str:
+        z = table_z if self.z is None else self.z
+        r = self.diameter_m / 2
+        n = self.WALL_PIECES
+        half_w = math.pi * r / n * 1.05  # the pieces overlap a little: no gaps
+        m_base = self.mass_kg * 0.25
+        m_piece = self.mass_kg * 0.75 / n
+        geoms = (
+            f'<geom type="cylinder" size="{r} {self.wall_m / 2}" pos="0 0 {self.wall_m / 2}" mass="{m_base}" '
+            f'friction="{self.friction} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.2 0.4 0.9 1"/>'
+        )
+        for i in range(n):
+            a = 2 * math.pi * i / n
+            geoms += (
+                f'<geom type="box" size="{self.wall_m / 2} {half_w} {self.height_m / 2}" '
+                f'pos="{(r - self.wall_m / 2) * math.cos(a):.6f} {(r - self.wall_m / 2) * math.sin(a):.6f} {self.height_m / 2}" '
+                f'euler="0 0 {math.degrees(a):.4f}" mass="{m_piece}" friction="{self.friction} 0.005 0.0001" '
+                'contype="1" conaffinity="3" rgba="0.2 0.4 0.9 1"/>'
+            )
+        return f'<body name="{self.name}" pos="{self.x} {self.y} {z}"><freejoint/>{geoms}</body>'
+
+
+@dataclass
+class MarkerSpec:
+    """A flat marker on the table (the pulling task's goal): seen, not touched."""
+
+    name: str
+    x: float
+    y: float
+    diameter_m: float = 0.06
+
+    def xml(self, table_z: float) -> str:
+        return (
+            f'<body name="{self.name}" pos="{self.x} {self.y} {table_z + 0.0005}">'
+            f'<geom type="cylinder" size="{self.diameter_m / 2} 0.0005" contype="0" conaffinity="0" rgba="0.1 0.7 0.1 1"/></body>'
+        )
 
 
 @dataclass
 class WorldSpec:
     arm: SoftArmSpec = field(default_factory=SoftArmSpec)
-    objects: list[CylinderSpec] = field(default_factory=list)
+    objects: list[CylinderSpec | CupSpec | MarkerSpec] = field(default_factory=list)
     k_trans: float = 1000.0
     k_rot: float = 35.0
     gravity: float = GRAVITY
@@ -154,13 +226,7 @@ def mjcf(spec: WorldSpec) -> str:
         )
         close += "</body>"
     r0 = arm.radius(0.0) * arm.channel_offset
-    objs = ""
-    for o in spec.objects:
-        objs += (
-            f'<body name="{o.name}" pos="{o.x} {o.y} {spec.table_z + o.height_m / 2}"><freejoint/>'
-            f'<geom type="cylinder" size="{o.diameter_m / 2} {o.height_m / 2}" mass="{o.mass_kg}" '
-            f'friction="{o.friction} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.8 0.1 0.1 1"/></body>'
-        )
+    objs = "".join(o.xml(spec.table_z) for o in spec.objects)
     tendons = ""
     for k in (1, 2):
         sites = "".join(f'<site site="s{k}_{i}"/>' for i in range(arm.segments))
@@ -299,6 +365,18 @@ class PhysicsWorld:
 
     def body_pos(self, name: str) -> np.ndarray:
         return np.array(self.data.xpos[self.model.body(name).id])
+
+    def body_up(self, name: str) -> np.ndarray:
+        """The body's z axis in the world (a cup's or cylinder's axis)."""
+        return np.array(self.data.xmat[self.model.body(name).id]).reshape(3, 3)[:, 2]
+
+    def body_speed(self, name: str) -> float:
+        """The body's linear speed (m/s)."""
+        import mujoco
+
+        v = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self.model.body(name).id, v, 0)
+        return float(np.linalg.norm(v[3:]))
 
     def state(self) -> np.ndarray:
         return np.concatenate([self.data.qpos, self.data.qvel])
