@@ -161,22 +161,19 @@ def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_ser
 
     blocked = P.PhysicsWorld()
     blocked.place([0.5, 0.0, 0.6], P.DOWN_XYZW)
-    blocked.block_tendon(0, 0.005)  # the arm can curl 5 mm of tendon's worth, no more
+    blocked.lock_arm()  # held straight by something that does not give
     bus = PhysicsBus(blocked)
     s, limit = _run_board(bus, tmp_path / "blocked", 60_000, 4.0)
     length = s.fields["len_um"][0]
     assert abs(s.fields["out"][0]) >= limit * 0.95, (s.fields["out"], limit)  # output at its limit
+    assert length < 30_000, s.fields  # far short of the 60 mm reference: stalled
     # stalled where the cable's tension meets what that output gives: the MX-28's stall
-    # torque (2.5 N m at 12 V, firmware/dxl/models.py) at out_limit / 885 of full PWM
+    # torque (2.5 N m at 12 V, firmware/dxl/models.py) at out_limit / 885 of full PWM, over
+    # the pulley's radius
     from firmware.dxl import models
 
     t_stall = models.model(30)["stall_torque_nm"] * limit / 885 / bus.r
-    assert length < 60_000 - 2_000, s.fields  # short of the reference
-    # the cable is stretched by what the pulley wound beyond the arm's travel, and that
-    # tension is what holds the motor (its torque at the output limit over the pulley)
     tension = blocked.tension()[0]
-    shortened = blocked.rest[0] - blocked.data.ten_length[0]
-    assert tension == pytest.approx(P.CABLE_N_M * (bus.pulled_m()[0] - shortened), rel=0.1)
     assert tension == pytest.approx(t_stall, rel=0.15), (tension, t_stall)
 
 

@@ -29,9 +29,12 @@ that of its frustum of rubber (not the capsule's, whose end caps would double th
 the base). Two tendons run through sites at 0.6 r from the axis on either side (+x: tendon
 1, -x: tendon 2) in every segment, from the flange to an anchor in the last segment.
 
-The servo pulls a tendon through an inextensible cable on a pulley: the cable is a stiff
-spring that can only pull (CABLE_N_M; tension = k max(0, L - L_cmd), L_cmd = rest length -
-pulled length), so the tension the physics produces is what loads the motor.
+The servo pulls a tendon through an inextensible cable on a pulley: the tendon may be no
+longer than the cable the pulley leaves out (rest length - pulled length), a limit on its
+length that the constraint solver holds (CABLE_SOLREF: 4 ms, critically damped; it can only
+pull), so the tension the physics produces is the limit's force, and that loads the motor.
+(A stiff spring for the cable, 4000 N/m, made the chain diverge in contact under strong
+pulls at the 0.5 ms step; the constraint is solved implicitly.)
 
 What it shows (tests/test_physics.py, tools/bench_physics.py): held level at a 500th of
 gravity the tip deflects as the chain's own statics say (within 2 %) and 18 % more than the
@@ -47,9 +50,7 @@ criteria. sim/coupling.py puts the real firmware's simulated servos on the tendo
 Not yet (issue 15): a grasp. The tip curls into a hook of about 1 cm radius, so in the
 set-ups tried (the arm hanging beside a lying 7 cm cylinder; lying on the table beside or
 past a standing one, the flange tilted 45-75 deg) it neither wraps nor lifts a 150 g
-cylinder, and strong pulls with the arm pressed on the table can make the solver diverge
-(the tension then sits at the actuator's 400 N bound). Next: a finer step or a softer cable
-in contact, the approach the seed demonstrations show, and then the walls, the camera
+cylinder. Next: the approach the seed demonstrations show, and then the walls, the camera
 seeing the physics' objects, the MicroPython runtime in the coupled loop, and `hybridctl
 demo` on this world.
 """
@@ -71,8 +72,7 @@ POISSON = 0.49
 G_PA = E_PA / (2 * (1 + POISSON))
 RUBBER_FRICTION = 1.0
 VISCOUS_S = 0.01  # Kelvin-Voigt: damping = stiffness x this
-CABLE_N_M = 4000.0  # the tendon cable and its routing: stiff, pull only
-CABLE_DAMPING = 5.0  # N s/m along the cable
+CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, critically damped
 # kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
 # (1e-9) is too small for the solver at 0.5 ms; 1e-8 changes no static shape
 ARMATURE = 1e-8
@@ -230,11 +230,10 @@ def mjcf(spec: WorldSpec) -> str:
     tendons = ""
     for k in (1, 2):
         sites = "".join(f'<site site="s{k}_{i}"/>' for i in range(arm.segments))
-        tendons += f'<spatial name="t{k}" width="0.0008"><site site="f{k}"/>{sites}</spatial>'
-    act = "".join(
-        f'<position name="a{k}" tendon="t{k}" kp="{CABLE_N_M}" kv="{CABLE_DAMPING}" ctrllimited="false" forcelimited="true" forcerange="-400 0"/>'
-        for k in (1, 2)
-    )
+        tendons += (
+            f'<spatial name="t{k}" width="0.0008" limited="true" range="0 10" '
+            f'solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}"><site site="f{k}"/>{sites}</spatial>'
+        )
     return f"""<mujoco model="hybridctl">
   <option timestep="{TIMESTEP_S}" gravity="0 0 {-spec.gravity}" integrator="implicitfast" cone="elliptic"/>
   <worldbody>
@@ -251,7 +250,6 @@ def mjcf(spec: WorldSpec) -> str:
   </worldbody>
   <contact><exclude body1="flange" body2="seg0"/></contact>
   <tendon>{tendons}</tendon>
-  <actuator>{act}</actuator>
 </mujoco>"""
 
 
@@ -310,13 +308,17 @@ class PhysicsWorld:
         self.set_target(pos, quat_xyzw)
         self.set_pull(self.pull)
 
-    def block_tendon(self, k: int, travel_m: float) -> None:
-        """Let tendon k (0 or 1) shorten by at most travel_m from its rest length: the arm
-        stopped by something that does not give (a servo pulling further stalls). A limit
-        of the tendon's length, made stiff (5 ms)."""
-        self.model.tendon_limited[k] = 1
-        self.model.tendon_range[k] = [self.rest[k] - travel_m, 10.0]
-        self.model.tendon_solref_lim[k] = [0.005, 1.0]
+    def lock_arm(self, stiffness_nm_rad: float = 100.0) -> None:
+        """Make every bending hinge of the arm this stiff: the arm held by something that does
+        not give (a servo pulling its tendon then stalls). The hinges get 1e-3 kg m^2 of
+        armature and matching damping, so that the stiff springs stay stable at the 0.5 ms
+        step (no effect on the static shape this is for)."""
+        for i in range(self.spec.arm.segments):
+            for axis in ("bx", "by"):
+                j = self.model.joint(f"{axis}{i}")
+                self.model.jnt_stiffness[j.id] = stiffness_nm_rad
+                self.model.dof_armature[j.dofadr[0]] = 1e-3
+                self.model.dof_damping[j.dofadr[0]] = 2 * math.sqrt(stiffness_nm_rad * 1e-3)
 
     def set_target(self, pos, quat_xyzw) -> None:
         self.target_pos = np.asarray(pos, dtype=float)
@@ -326,7 +328,8 @@ class PhysicsWorld:
         """How far each servo has pulled its tendon in from the rest length (m); negative
         values give slack."""
         self.pull = np.asarray(pulled_m, dtype=float)
-        self.data.ctrl[:2] = self.rest - self.pull
+        for k in range(2):
+            self.model.tendon_range[k] = [0.0, self.rest[k] - self.pull[k]]
 
     def _impedance(self) -> None:
         d, b = self.data, self.flange
@@ -360,8 +363,14 @@ class PhysicsWorld:
         return np.array(self.data.xpos[self.flange])
 
     def tension(self) -> np.ndarray:
-        """Each tendon's tension (N, >= 0): what its servo's pulley is loaded with."""
-        return -np.array(self.data.actuator_force[:2])
+        """Each tendon's tension (N, >= 0): the force of its cable's length limit, what its
+        servo's pulley is loaded with."""
+        d = self.data
+        out = np.zeros(2)
+        active = d.efc_type[: d.nefc] == self.mj.mjtConstraint.mjCNSTR_LIMIT_TENDON
+        for i in np.nonzero(active)[0]:
+            out[d.efc_id[i]] += d.efc_force[i]
+        return np.maximum(out, 0.0)
 
     def body_pos(self, name: str) -> np.ndarray:
         return np.array(self.data.xpos[self.model.body(name).id])
