@@ -166,6 +166,9 @@ def run_cmd(
             raise click.ClickException(str(e)) from None
 
     demos = [load_demo(p) for p in demo_paths]
+    for d in demos:
+        if d.meta.get("damage"):
+            click.echo(d.meta["damage"], err=True)  # a damaged recording: run on what is readable
     task, rig = _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, scene)
 
     def confirm(res, rep) -> bool:
