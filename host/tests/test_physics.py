@@ -102,9 +102,12 @@ def test_the_same_scene_gives_the_same_outcome():
     assert np.array_equal(once(), once())
 
 
-def _run_board(bus, tmp_path, ref_um: int, seconds: float):
+def _run_board(bus, tmp_path, ref_um: int, hang_guard_s: float = 60.0):
     """The real firmware (CPython runtime) with this bus; a tendon-1 reference streamed in
-    RUN at 50 Hz; the last STATE."""
+    RUN at 50 Hz until the tendon has come to rest (its length within 0.1 mm over a second
+    of physics time); the last STATE. On a busy machine the physics runs slower than the
+    wall clock (it skips ahead, sim/coupling.py): the end is judged on the physics' own
+    time, not on a fixed wait."""
     import time
 
     from hybridctl.board import BoardClient
@@ -114,12 +117,13 @@ def _run_board(bus, tmp_path, ref_um: int, seconds: float):
     tmp_path.mkdir(parents=True, exist_ok=True)
     emu = Emulator(str(tmp_path / "board"), "cpython", servos=bus).start()
     bus.start()
+    h = float(bus.world.model.opt.timestep)
     try:
         assert emu.link is not None
         with BoardClient(SerialLink(emu.link)) as b:
             b.connect()
-            # the physics shares the board's loop thread here (4 steps of 0.5 ms each 2 ms
-            # period): allow its overruns, as the simulated rig does (sim/rig.py)
+            # the physics shares the machine with the board's loop: allow the overruns of a
+            # busy machine, as the simulated rig does (sim/rig.py)
             b.set_param("stall_ms", 500)
             b.set_param("ref_timeout_ms", 300)
             for e in b.drain_events():
@@ -127,10 +131,17 @@ def _run_board(bus, tmp_path, ref_um: int, seconds: float):
             b.set_mode("RUN")
             t0 = time.perf_counter()
             k = 0
-            while time.perf_counter() - t0 < seconds:
+            seen: list[tuple[float, int]] = []  # (physics time s, len_um)
+            while True:
                 b.send_ref(ref_um, 0)
                 k += 1
                 time.sleep(max(0.0, t0 + k / 50 - time.perf_counter()))
+                if k % 10 == 0:
+                    seen.append((bus.steps * h, b.state().fields["len_um"][0]))
+                    recent = [v for t, v in seen if t >= seen[-1][0] - 1.0]
+                    if seen[-1][0] > 2.0 and seen[0][0] < seen[-1][0] - 1.0 and max(recent) - min(recent) < 100:
+                        break
+                assert time.perf_counter() - t0 < hang_guard_s, f"the tendon did not come to rest: {seen[-5:]}"
             s = b.state()
             limit = b.get_param("out_limit")
             b.set_mode("HOLD")
@@ -151,7 +162,7 @@ def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_ser
     free = P.PhysicsWorld()
     free.place([0.5, 0.0, 0.6], P.DOWN_XYZW)
     bus = PhysicsBus(free)
-    s, limit = _run_board(bus, tmp_path / "free", 20_000, 4.0)
+    s, limit = _run_board(bus, tmp_path / "free", 20_000)
     assert s.fields["len_um"][0] == pytest.approx(20_000, abs=1_000), s.fields
     assert bus.pulled_m()[0] == pytest.approx(0.020, abs=0.001)
     by = [free.model.joint(f"by{i}").qposadr[0] for i in range(free.spec.arm.segments)]
@@ -163,7 +174,7 @@ def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_ser
     blocked.place([0.5, 0.0, 0.6], P.DOWN_XYZW)
     blocked.lock_arm()  # held straight by something that does not give
     bus = PhysicsBus(blocked)
-    s, limit = _run_board(bus, tmp_path / "blocked", 60_000, 4.0)
+    s, limit = _run_board(bus, tmp_path / "blocked", 60_000)
     length = s.fields["len_um"][0]
     assert abs(s.fields["out"][0]) >= limit * 0.95, (s.fields["out"], limit)  # output at its limit
     assert length < 30_000, s.fields  # far short of the 60 mm reference: stalled
