@@ -249,3 +249,22 @@ def test_a_dropped_object_is_seen_as_picked_and_dropped():
     watch = Watch()
     watch.see(w, 0.0)
     assert pick_and_place(w, watch, "red", "goal").score == 0.0 and "never left the table" in grasped(w, watch, "red").reason
+
+
+def test_the_narrow_opening_is_judged_by_the_way_the_object_went():
+    from hybridctl.sim.outcomes import Watch, through_opening
+
+    def slide(y0: float):
+        w = _world(P.WallsSpec("walls", 0.6, 0.0, opening_m=0.1), P.CylinderSpec("red", 0.54, y0, height_m=0.06))
+        dof = w.model.jnt_dofadr[w.model.body("red").jntadr[0]]
+        w.data.qvel[dof] = 1.3  # pushed along +x, through the line of the walls
+        watch = Watch()
+        for k in range(75):
+            w.run(0.02)
+            watch.see(w, k * 0.02)
+        return through_opening(w, watch, "red", "walls")
+
+    o = slide(0.0)
+    assert o.ok and "came through the opening" in o.reason, o.reason
+    o = slide(0.13)  # against the wall beside the opening
+    assert not o.ok and "on the side of the walls it started on" in o.reason, o.reason

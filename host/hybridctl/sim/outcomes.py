@@ -7,7 +7,8 @@ and the reason in words (where the object ended, what went wrong):
 - pulling: the cylinder covers the goal marker;
 - grasp: the object is off the table and held until the end;
 - pick-and-place (the payload test): 1 if placed at the goal, 0.5 if picked and dropped,
-  0 if never lifted.
+  0 if never lifted;
+- narrow opening: the object comes out through the opening between the walls.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .physics import CupSpec, CylinderSpec, MarkerSpec, PhysicsWorld
+from .physics import CupSpec, CylinderSpec, MarkerSpec, PhysicsWorld, WallsSpec
 
 UPRIGHT_DEG = 15.0  # an object tilted more than this has fallen over
 STILL_M_S = 0.01  # slower than this is at rest
@@ -99,11 +100,14 @@ class Watch:
     lifted_max: dict[str, float] = field(default_factory=dict)
     off_since: dict[str, float | None] = field(default_factory=dict)
     dropped_at: dict[str, float] = field(default_factory=dict)
+    path: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)  # (t, x, y)
 
     def see(self, w: PhysicsWorld, t_s: float) -> None:
         for o in w.spec.objects:
-            if isinstance(o, MarkerSpec):
+            if isinstance(o, (MarkerSpec, WallsSpec)):
                 continue
+            p = w.body_pos(o.name)
+            self.path.setdefault(o.name, []).append((t_s, float(p[0]), float(p[1])))
             h = _bottom_z(w, o.name) - w.spec.table_z
             self.lifted_max[o.name] = max(self.lifted_max.get(o.name, 0.0), h)
             if h > LIFTED_M:
@@ -137,3 +141,31 @@ def pick_and_place(w: PhysicsWorld, watch: Watch, obj: str, goal: str) -> Outcom
     if watch.lifted_max.get(obj, 0.0) > LIFTED_M:
         return Outcome(False, 0.5, f"picked ({_mm(watch.lifted_max[obj])} up) but not placed: {at_goal.reason}")
     return Outcome(False, 0.0, f"the {obj} never left the table")
+
+
+def through_opening(w: PhysicsWorld, watch: Watch, obj: str, walls: str) -> Outcome:
+    """The object crossed the walls' line inside the opening (its centre within the opening
+    less its radius), and is past the line at the end."""
+    ws = _spec(w, walls)
+    assert isinstance(ws, WallsSpec)
+    n, u = ws.frame()
+    c = np.array([ws.x, ws.y])
+    r = _spec(w, obj).diameter_m / 2
+    path = watch.path.get(obj, [])
+    if len(path) < 2:
+        return Outcome(False, 0.0, f"the {obj} was not watched")
+    side = [float((np.array(p[1:]) - c) @ n) for p in path]
+    lateral = [float((np.array(p[1:]) - c) @ u) for p in path]
+    if side[0] * side[-1] > 0 or abs(side[-1]) < r:
+        return Outcome(
+            False,
+            0.0,
+            f"the {obj} ended {_mm(abs(side[-1]))} on the side of the walls it started on"
+            if side[0] * side[-1] > 0
+            else f"the {obj} stopped in the opening",
+        )
+    k = next(i for i in range(1, len(side)) if side[i - 1] * side[i] <= 0)
+    off = abs(lateral[k])
+    if off > ws.opening_m / 2 - r:
+        return Outcome(False, 0.0, f"the {obj} crossed the line {_mm(off)} off the opening's centre: not through it")
+    return Outcome(True, 1.0, f"the {obj} came through the opening at t = {path[k][0]:.1f} s, {_mm(off)} off its centre")

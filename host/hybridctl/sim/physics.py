@@ -44,13 +44,13 @@ hangs 345 mm below the flange); a pulled tendon curls the arm towards its side, 
 the tip (the moment T d falls with the radius, the stiffness with its fourth power).
 
 The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a base and a
-wall of boxes, flat goal markers; sim/outcomes.py judges a run by them with the paper's
+wall of boxes, flat goal markers, two walls with an opening between them; sim/outcomes.py judges a run by them with the paper's
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
 Not yet (issue 15): a grasp. The tip curls into a hook of about 1 cm radius, so in the
 set-ups tried (the arm hanging beside a lying 7 cm cylinder; lying on the table beside or
 past a standing one, the flange tilted 45-75 deg) it neither wraps nor lifts a 150 g
-cylinder. Next: the approach the seed demonstrations show, and then the walls, the camera
+cylinder. Next: the approach the seed demonstrations show, and then the camera
 seeing the physics' objects, the MicroPython runtime in the coupled loop, and `hybridctl
 demo` on this world.
 """
@@ -191,9 +191,40 @@ class MarkerSpec:
 
 
 @dataclass
+class WallsSpec:
+    """Two walls on the table in one line, with an opening between them (the narrow-opening
+    task): centred at (x, y), the line turned by yaw_deg about z (at 0 it runs along y, and
+    an object comes through by moving along x)."""
+
+    name: str
+    x: float
+    y: float
+    yaw_deg: float = 0.0
+    opening_m: float = 0.1
+    length_m: float = 0.2  # each wall
+    height_m: float = 0.15
+    thickness_m: float = 0.02
+
+    def xml(self, table_z: float) -> str:
+        half = self.opening_m / 2 + self.length_m / 2
+        geoms = "".join(
+            f'<geom type="box" size="{self.thickness_m / 2} {self.length_m / 2} {self.height_m / 2}" '
+            f'pos="0 {side * half} {self.height_m / 2}" friction="0.5 0.005 0.0001" contype="1" conaffinity="3" '
+            'rgba="0.6 0.6 0.6 1"/>'
+            for side in (-1, 1)
+        )
+        return f'<body name="{self.name}" pos="{self.x} {self.y} {table_z}" euler="0 0 {self.yaw_deg}">{geoms}</body>'
+
+    def frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(normal, along): the line's normal (the way through) and its direction, in the plane."""
+        a = math.radians(self.yaw_deg)
+        return np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+
+
+@dataclass
 class WorldSpec:
     arm: SoftArmSpec = field(default_factory=SoftArmSpec)
-    objects: list[CylinderSpec | CupSpec | MarkerSpec] = field(default_factory=list)
+    objects: list[CylinderSpec | CupSpec | MarkerSpec | WallsSpec] = field(default_factory=list)
     k_trans: float = 1000.0
     k_rot: float = 35.0
     gravity: float = GRAVITY
