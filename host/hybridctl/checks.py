@@ -2,7 +2,6 @@
 
 One place for what the commands share, so that each refusal reads the same way, naming
 the file (and key or row), the value, what is accepted and the fix:
-- `number`: a finite number within a physical range;
 - `read_json` / `read_text`: size limits, UTF-8, nesting depth, valid JSON;
 - `check_output`: the folder exists and is writable, the output is none of the inputs, an
   existing file is replaced only when the caller allows it, and the suffix is one the
@@ -15,7 +14,6 @@ their parameter types (cli/params.py). Both use these limits.
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Iterable
 from typing import Any
@@ -41,17 +39,6 @@ MAX_IMAGE_PIXELS = 4096 * 4096
 # Execution: a run's trajectory at the arm's loop rates
 MIN_RATE_HZ, MAX_RATE_HZ = 10.0, 1000.0
 MIN_MOTION_S = 1.0  # a transported run must leave at least this much motion
-
-
-def number(value: Any, name: str, lo: float, hi: float, unit: str = "", fix: str = "") -> float:
-    """`value` as a finite float within lo..hi, else InputError naming it."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{name} must be a number{' in ' + unit if unit else ''}, got {value!r}" + (f"; {fix}" if fix else ""))
-    v = float(value)
-    if not math.isfinite(v) or not lo <= v <= hi:
-        u = f" {unit}" if unit else ""
-        raise InputError(f"{name} = {value!r}{u} is outside {lo:g}..{hi:g}{u}" + (f"; {fix}" if fix else ""))
-    return v
 
 
 def size_ok(path: str, what: str, max_bytes: int) -> None:

@@ -10,6 +10,8 @@ import math
 
 import click
 
+from ..checks import MAX_RATE_HZ, MIN_RATE_HZ
+
 
 class Finite(click.ParamType):
     """A finite float within min..max (both included)."""
@@ -35,10 +37,6 @@ class Finite(click.ParamType):
         return f"{self.min:g}..{self.max:g}"
 
 
-def whole(min: int, max: int) -> click.IntRange:
-    return click.IntRange(min, max)
-
-
 SPEED = Finite(0.05, 10.0)  # a speed factor: as taught x 0.05 .. x 10 (checked again against the demo's length)
-RATE = Finite(10.0, 1000.0, "Hz")  # an execution rate
+RATE = Finite(MIN_RATE_HZ, MAX_RATE_HZ, "Hz")  # an execution rate (checks.py)
 SEED_RATE = Finite(1.0, 1000.0, "Hz")  # a seed recording's sample rate
