@@ -25,3 +25,17 @@ def wait_or_kill(proc: subprocess.Popen, timeout: float = 120.0) -> int:
         proc.kill()
         proc.wait()
         pytest.fail(f"{' '.join(map(str, proc.args[:5]))} did not exit within {timeout:.0f} s (killed)")
+
+
+@pytest.fixture(autouse=True)
+def _sdk_waits_for_a_busy_simulator(monkeypatch):
+    """ROBOTIS's dynamixel-sdk waits LATENCY_TIMER x 2 + 2 ms (34 ms) for a status packet
+    (port_handler.setPacketTimeout), the adapter's latency its docs tell users to set. The
+    servo simulator here answers from a thread of a busy test machine, which can be kept
+    off the CPU longer than that (a COMM_RX_TIMEOUT in a fresh-clone run beside a demo and
+    two busy processes): the tests give it 250 ms, as a slow adapter would need."""
+    try:
+        from dynamixel_sdk import port_handler
+    except ImportError:
+        return
+    monkeypatch.setattr(port_handler, "LATENCY_TIMER", 250)
