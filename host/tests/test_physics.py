@@ -67,7 +67,19 @@ def test_held_level_the_tip_deflects_as_a_tapered_cantilever():
     assert w.tension().max() == 0.0
 
 
+def _tip_side(w: P.PhysicsWorld) -> tuple[float, float]:
+    """Where the tip went, seen along the flange's axis: (distance from the axis in m, the
+    direction in degrees about the flange's z, 0 = its +x)."""
+    R = w.data.xmat[w.flange].reshape(3, 3)
+    rel = R.T @ (w.tip_pos() - w.flange_pos())
+    return math.hypot(rel[0], rel[1]), math.degrees(math.atan2(rel[1], rel[0]))
+
+
 def test_pulling_a_tendon_curls_the_arm_towards_its_side_more_with_more_pull():
+    """The two channels run on the arm's +x side, 30 deg either side of it (tendon 1 at
+    +30, tendon 2 at -30 deg): each alone curls the arm towards its own side, the two
+    together (the firmware's buttons 0 and 2, as in every seed demonstration) in the plane
+    between them, and more pull curls it more."""
     w = P.PhysicsWorld()
     w.place([0.5, 0.0, 0.6], P.DOWN_XYZW)  # hanging
     w.run(0.5)
@@ -79,15 +91,20 @@ def test_pulling_a_tendon_curls_the_arm_towards_its_side_more_with_more_pull():
         w.set_pull([pull, 0.0])
         w.run(1.5)
         bends.append(math.degrees(float(w.data.qpos[by].sum())))
-    # tendon 1 runs on the flange's +x side: the arm curls about +y, its tip goes to +x
     assert 0 < bends[0] < bends[1] < bends[2], bends
-    w.set_pull([0.0, 0.0])
-    w.run(1.0)
+    w.set_pull([0.004, 0.0])
+    w.run(1.5)
+    _, side1 = _tip_side(w)
+    assert 10 < side1 < 50, side1  # towards tendon 1's side, +30 deg
     w.set_pull([0.0, 0.004])
     w.run(1.5)
-    other = math.degrees(float(w.data.qpos[by].sum()))
-    assert other < 0 and abs(other + bends[0]) < 0.2 * bends[0], (other, bends[0])
-    assert w.tension()[1] > 0.0
+    _, side2 = _tip_side(w)
+    assert -50 < side2 < -10, side2
+    assert w.tension()[1] > 0.0 and w.tension()[0] == 0.0
+    w.set_pull([0.004, 0.004])
+    w.run(1.5)
+    _, both = _tip_side(w)
+    assert abs(both) < 5, both
 
 
 def test_the_same_scene_gives_the_same_outcome():

@@ -26,8 +26,21 @@ It is a chain of SEGMENTS capsules, each hung from the previous one by two bendi
 (G J / l, J = pi r^4 / 2), with Kelvin-Voigt damping (stiffness x 10 ms: the rubber's
 viscous loss, which also keeps the chain quiet at the 0.5 ms step); each segment's mass is
 that of its frustum of rubber (not the capsule's, whose end caps would double the mass at
-the base). Two tendons run through sites at 0.6 r from the axis on either side (+x: tendon
-1, -x: tendon 2) in every segment, from the flange to an anchor in the last segment.
+the base). The segments collide with each other (the rubber does not pass through itself)
+and with the objects and the table.
+
+Two tendons run in channels at 0.6 r from the axis, both on the arm's +x side, 30 deg
+either side of it (tendon 1 at +30 deg towards +y, tendon 2 at -30 deg), from the flange to
+an anchor in the last segment: each alone curls the arm towards its own side, and the two
+together curl it in the x-z plane, harder. Why one side: the firmware's buttons 0 and 2 pull
+tendon 1 and 2, a grasp presses both, and every seed demonstration (../shared/data/
+seed_experiments) winds both servos together by the same ticks (5300 ticks, 80 mm of cable,
+in stack_two); with the channels on opposite sides that would only squeeze the arm.
+Each channel is guided at both ends of every segment, its guides a channel's offset d from
+the segment's ends (like the discs of a tendon-driven continuum arm): across a hinge the
+tendon then shortens by d per radian as in the continuous rubber, and the guides meet at a
+bend of 2 atan(1) = 90 deg, where the hinge stops. (Guides at the segments' middles gave a
+lever growing to 4 d at 90 deg: the tip coiled up at a newton of tension.)
 
 The servo pulls a tendon through an inextensible cable on a pulley: the tendon may be no
 longer than the cable the pulley leaves out (rest length - pulled length), a limit on its
@@ -47,12 +60,11 @@ The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a ba
 wall of boxes, flat goal markers, two walls with an opening between them; sim/outcomes.py judges a run by them with the paper's
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
-Not yet (issue 15): a grasp. The tip curls into a hook of about 1 cm radius, so in the
-set-ups tried (the arm hanging beside a lying 7 cm cylinder; lying on the table beside or
-past a standing one, the flange tilted 45-75 deg) it neither wraps nor lifts a 150 g
-cylinder. Next: the approach the seed demonstrations show, and then the camera
-seeing the physics' objects, the MicroPython runtime in the coupled loop, and `hybridctl
-demo` on this world.
+Not yet (issue 15): a grasp. Pulled 40-70 mm, the arm rolls up from its distal half
+into a spiral of 3-4 cm across, so in the set-ups tried (hanging beside a lying 7 cm
+cylinder; lying on the table tangent to a standing one, the flange tilted 45-88 deg and
+its tip 0-13 cm past the cylinder) the spiral forms beside the cylinder, touches it with
+two or three segments and leaves a 150 g cylinder on the table (tensions 1-3 N).
 """
 
 from __future__ import annotations
@@ -88,6 +100,8 @@ class SoftArmSpec:
     tip_diameter_m: float = 0.007
     segments: int = 20
     channel_offset: float = 0.6  # the tendon channels' distance from the axis, x the local radius
+    # both channels on the arm's +x side, this far either side of it (see the header)
+    channel_angle_deg: float = 30.0
     e_pa: float = E_PA
     density: float = DENSITY
 
@@ -238,12 +252,16 @@ def mjcf(spec: WorldSpec) -> str:
     """The world as MJCF (MuJoCo's XML), written from the spec: nothing is downloaded."""
     arm = spec.arm
     seg = arm.seg_len
+    ang = math.radians(arm.channel_angle_deg)
+    sy0 = math.sin(ang)
     body = ""
     close = ""
     for i in range(arm.segments):
         rm, mass, kb = arm.segment(i)
         kt = G_PA * (math.pi * rm**4 / 2) / seg
         off = arm.channel_offset * rm
+        cx, sy = off * math.cos(ang), off
+        eps = min(off, seg / 2)  # the channel's guides: this far from each end of the segment
         pos = "0 0 0" if i == 0 else f"0 0 {seg:.6f}"
         body += (
             f'<body name="seg{i}" pos="{pos}">'
@@ -251,16 +269,19 @@ def mjcf(spec: WorldSpec) -> str:
             f'<joint name="by{i}" type="hinge" axis="0 1 0" armature="{ARMATURE}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
             f'<joint name="tz{i}" type="hinge" axis="0 0 1" armature="{ARMATURE}" stiffness="{kt:.6g}" damping="{kt * spec.viscous_s:.6g}"/>'
             f'<geom name="g{i}" type="capsule" fromto="0 0 0 0 0 {seg:.6f}" size="{rm:.6f}" mass="{mass:.6g}" '
-            f'friction="{RUBBER_FRICTION} 0.005 0.0001" contype="2" conaffinity="1" rgba="0.95 0.55 0.45 1"/>'
-            f'<site name="s1_{i}" pos="{off:.6f} 0 {seg / 2:.6f}" size="0.001"/>'
-            f'<site name="s2_{i}" pos="{-off:.6f} 0 {seg / 2:.6f}" size="0.001"/>'
+            f'friction="{RUBBER_FRICTION} 0.005 0.0001" contype="2" conaffinity="3" rgba="0.95 0.55 0.45 1"/>'
+            + "".join(
+                f'<site name="s{k}{end}_{i}" pos="{cx:.6f} {sy * sa:.6f} {z:.6f}" size="0.001"/>'
+                for k, sa in ((1, sy0), (2, -sy0))
+                for end, z in (("a", eps), ("b", seg - eps))
+            )
         )
         close += "</body>"
     r0 = arm.radius(0.0) * arm.channel_offset
     objs = "".join(o.xml(spec.table_z) for o in spec.objects)
     tendons = ""
     for k in (1, 2):
-        sites = "".join(f'<site site="s{k}_{i}"/>' for i in range(arm.segments))
+        sites = "".join(f'<site site="s{k}a_{i}"/><site site="s{k}b_{i}"/>' for i in range(arm.segments))
         tendons += (
             f'<spatial name="t{k}" width="0.0008" limited="true" range="0 10" '
             f'solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}"><site site="f{k}"/>{sites}</spatial>'
@@ -273,15 +294,28 @@ def mjcf(spec: WorldSpec) -> str:
       <freejoint name="flange"/>
       <inertial pos="0 0 0" mass="{IMPEDANCE_MASS_KG}" diaginertia="{IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2}"/>
       <geom type="cylinder" size="0.03 0.005" pos="0 0 -0.006" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
-      <site name="f1" pos="{r0:.6f} 0 -0.002" size="0.001"/>
-      <site name="f2" pos="{-r0:.6f} 0 -0.002" size="0.001"/>
+      <site name="f1" pos="{r0 * math.cos(ang):.6f} {r0 * sy0:.6f} -0.002" size="0.001"/>
+      <site name="f2" pos="{r0 * math.cos(ang):.6f} {-r0 * sy0:.6f} -0.002" size="0.001"/>
       {body}{close}
     </body>
     {objs}
   </worldbody>
-  <contact><exclude body1="flange" body2="seg0"/></contact>
+  <contact><exclude body1="flange" body2="seg0"/>{_self_exclusions(arm)}</contact>
   <tendon>{tendons}</tendon>
 </mujoco>"""
+
+
+def _self_exclusions(arm: SoftArmSpec) -> str:
+    """The rubber cannot pass through itself: the segments collide with each other, except
+    neighbours (MuJoCo leaves out parent and child) and those whose capsules already
+    overlap in the straight arm (near the base, where the capsules are wider than long)."""
+    seg = arm.seg_len
+    out = ""
+    for i in range(arm.segments):
+        for j in range(i + 2, arm.segments):
+            if (j - i - 1) * seg < arm.segment(i)[0] + arm.segment(j)[0] + 0.002:
+                out += f'<exclude body1="seg{i}" body2="seg{j}"/>'
+    return out
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
