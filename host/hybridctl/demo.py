@@ -25,6 +25,7 @@ from .plot import plot_recording
 from .robot.base import RobotError
 from .run import RunRefused, run
 from .session import SessionError
+from .sim.physics_rig import PhysicsRig
 from .sim.rig import SimRig
 from .sim.scene import demo_scene, random_scene, step_target
 from .task import Task
@@ -44,6 +45,7 @@ class RunRow:
     transport_ms: float
     ok: bool
     note: str = ""
+    outcome: str = ""  # the physics rig's judge: what happened to the objects
 
 
 def contact_errors(task: Task, teach_res, rows_actual: np.ndarray, t_exec: np.ndarray, speed: float, scene) -> list[float]:
@@ -63,21 +65,36 @@ ENDED = (SessionError, BoardError, LinkLost, RobotError)  # a teach or run that 
 
 
 def demo(
-    task: Task, out_dir: str, runs: int = 5, seed: int = 1, runtime: str = "micropython", echo=print, plots: bool = True
+    task: Task,
+    out_dir: str,
+    runs: int = 5,
+    seed: int = 1,
+    runtime: str = "micropython",
+    echo=print,
+    plots: bool = True,
+    physics: bool = False,
 ) -> tuple[bool, list[RunRow]]:
     """Teach on the simulated rig, then run in `runs` random scenes. A run that is refused
     or ends early is a row of the table with its reason, and the next scene follows; the
-    table and the JSON are written however the demo ends."""
+    table and the JSON are written however the demo ends. With `physics` the rig is the
+    MuJoCo one (sim/physics_rig.py, the firmware's CPython runtime) and a run succeeds only
+    if the task's judge says the objects ended as the skill wants."""
     os.makedirs(out_dir, exist_ok=True)
     rng = np.random.default_rng(seed)
     rows: list[RunRow] = []
     t0 = time.perf_counter()
     try:
-        with SimRig(task, demo_scene(task), runtime=runtime, seed=seed) as rig:
+        if physics:
+            rig_: SimRig = PhysicsRig(task, demo_scene(task), seed=seed)
+            runtime = "cpython"
+        else:
+            rig_ = SimRig(task, demo_scene(task), runtime=runtime, seed=seed)
+        with rig_ as rig:
             h = rig.board.hello
             assert h is not None
             echo(
-                f"simulated rig: board firmware {h.fw_version} ({runtime}) servos {h.servo_ids} models {h.servo_models}; simulated Panda; synthetic D405"
+                f"simulated rig{' on the physics (MuJoCo)' if physics else ''}: board firmware {h.fw_version} ({runtime}) "
+                f"servos {h.servo_ids} models {h.servo_models}; simulated Panda; synthetic D405"
             )
             echo(f"teaching '{task.name}' with the virtual demonstrator ...")
             demo_path = os.path.join(out_dir, f"{task.name}-demo.mcap")
@@ -118,6 +135,13 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
     assert r.actual is not None and r.t_exec is not None and r.loop is not None and r.transport is not None
     errs = contact_errors(task, tr, r.actual, r.t_exec, task.speed, scene)
     ok = bool(errs) and max(errs) <= task.sim_tolerance_m * 1000 and r.aborted is None
+    outcome = ""
+    if isinstance(rig, PhysicsRig):  # the physics rig: what happened to the objects decides
+        o = rig.outcome()
+        outcome = (
+            f"{'success' if o.ok else 'failure'} (score {o.score:g}): {o.reason}; the physics kept {rig.pace():.0%} of real time"
+        )
+        ok = ok and o.ok
     notable = [e for e in r.events if not e.startswith("MODE(")]
     if plots:
         plot_transport(
@@ -137,6 +161,7 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
         notable,
         r.t_transport_ms,
         ok,
+        outcome=outcome,
     )
 
 
@@ -151,6 +176,8 @@ def _report(task: Task, rows: list[RunRow], runs: int, out_dir: str, seconds: fl
             f"{row.index:>3}  {ce:>22}  {row.tracking_p95_mm:15.1f}  {row.jitter_p99_ms:13.2f}  {row.overruns:8d}  {row.transport_ms:12.1f}  "
             f"{'ok' if row.ok else 'MISSED'}{' ' + row.note if row.note else ''}{'  events: ' + '; '.join(row.events) if row.events else ''}"
         )
+        if row.outcome:
+            echo(f"     physics: {row.outcome}")
     echo(
         f"\n{sum(r.ok for r in rows)}/{runs} runs within {task.sim_tolerance_m * 1000:.0f} mm at contact; {seconds:.0f} s; plots and recordings in {out_dir}"
     )

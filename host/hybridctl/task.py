@@ -85,6 +85,10 @@ class Task:
     sim_tolerance_m: float = 0.015
     sim_steps: list[SimStep] = field(default_factory=list)
     sim_rigid: bool = False  # new scenes move all objects together (walls), else each on its own
+    # the physics rig: the objects by tag id (kind, diameter_m, height_m, mass_kg, friction,
+    # opening_m), and the judge of a run with the tag names it takes
+    sim_objects: dict[int, dict[str, Any]] = field(default_factory=dict)
+    sim_outcome: tuple[str, list[str]] | None = None
     text: str = ""
 
     @property
@@ -174,8 +178,30 @@ class _Step(BaseModel):
     yaw_deg: float = _lim(-180.0, 180.0, 0.0)
 
 
+class _SimObject(BaseModel):
+    """One object of the physics rig (sim/physics.py), named by its tag."""
+
+    model_config = _STRICT
+    kind: Literal["cylinder", "cup", "marker", "walls"]
+    diameter_m: float = _lim(0.02, 0.3, 0.07)
+    height_m: float = _lim(0.005, 0.5, 0.12)
+    mass_kg: float = _lim(0.01, 3.0, 0.15)
+    friction: float = _lim(0.05, 2.0, 0.6)
+    opening_m: float = _lim(0.03, 0.5, 0.1)  # walls only
+
+
+class _Outcome(BaseModel):
+    """How the physics rig judges a run (sim/outcomes.py), with the objects it names."""
+
+    model_config = _STRICT
+    judge: Literal["stacked", "pulled", "grasped", "pick_and_place", "through_opening"]
+    objects: list[str]
+
+
 class _Sim(BaseModel):
     model_config = _STRICT
+    objects: dict[str, _SimObject] = {}
+    outcome: _Outcome | None = None
     scene: dict[str, Vec3] = {}
     random_low: Vec2 = [0.38, -0.3]
     random_high: Vec2 = [0.62, 0.3]
@@ -395,6 +421,18 @@ def _parse_sim(task: Task, s: _Sim, where: str) -> None:
         raise TaskError(
             f"{where}.scene: give a demonstration position [x, y, yaw_deg] for {', '.join(task.tags[i].name for i in sorted(missing))}"
         )
+    for k, o in s.objects.items():
+        if k not in names:
+            raise TaskError(f"{where}.objects: {k!r} is not a tag name ({', '.join(names)})")
+        task.sim_objects[names[k]] = o.model_dump()
+    if s.outcome is not None:
+        arity = {"stacked": 2, "pulled": 2, "grasped": 1, "pick_and_place": 2, "through_opening": 2}[s.outcome.judge]
+        if len(s.outcome.objects) != arity:
+            raise TaskError(f"{where}.outcome: {s.outcome.judge} judges {arity} object(s), given {s.outcome.objects}")
+        for k in s.outcome.objects:
+            if k not in s.objects:
+                raise TaskError(f"{where}.outcome: {k!r} is not one of [sim.objects] ({', '.join(s.objects) or 'none'})")
+        task.sim_outcome = (s.outcome.judge, list(s.outcome.objects))
     task.sim_random_low = np.array(s.random_low, dtype=float)
     task.sim_random_high = np.array(s.random_high, dtype=float)
     if np.any(task.sim_random_low >= task.sim_random_high):

@@ -216,8 +216,14 @@ def run_cmd(
 @click.option("--out", "out_dir", default="demo-out", show_default=True, type=click.Path(file_okay=False))
 @click.option("--seed", type=int, default=1, show_default=True)
 @click.option("--runtime", type=click.Choice(["cpython", "micropython"]), default="micropython", show_default=True)
+@click.option(
+    "--physics",
+    is_flag=True,
+    help="the MuJoCo rig: the soft arm, the objects and their contacts; a run is judged by where the objects end "
+    "(the firmware's CPython runtime)",
+)
 @session_errors
-def demo_cmd(task_name, runs, out_dir, seed, runtime) -> None:
+def demo_cmd(task_name, runs, out_dir, seed, runtime, physics) -> None:
     """Teach a skill on the simulated rig, run it in new random scenes, print the results."""
     import os
 
@@ -231,6 +237,17 @@ def demo_cmd(task_name, runs, out_dir, seed, runtime) -> None:
         raise click.ClickException(f"cannot create the output folder {out_dir}: {e.strerror}") from None
     if not os.access(out_dir, os.W_OK | os.X_OK):
         raise click.ClickException(f"the output folder {out_dir} is not writable by this user")
-    ok, _rows = demo(task, out_dir, runs, seed, runtime, echo=click.echo)
+    if physics and not task.sim_objects:
+        raise click.ClickException(
+            f"task {task.name!r} has no [sim] objects for the physics rig: add them to its [sim] table "
+            "(see tasks/stack.toml), or run without --physics"
+        )
+    source = click.get_current_context().get_parameter_source("runtime")
+    if physics and runtime == "micropython" and source is not None and source.name != "DEFAULT":
+        raise click.ClickException(
+            "--physics runs the firmware's CPython runtime (the MicroPython runtime simulates its servos in its own "
+            "process): leave out --runtime or give --runtime cpython"
+        )
+    ok, _rows = demo(task, out_dir, runs, seed, runtime, echo=click.echo, physics=physics)
     if not ok:
         raise SystemExit(1)

@@ -21,13 +21,17 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
+
+import numpy as np
 
 from boardsim import servos as servosim
 
 from .physics import PhysicsWorld
 
 PULLEY_RADIUS_M = 0.01  # the board's default pulley_radius_um (firmware/README.md)
-MAX_BATCH_STEPS = 8  # physics steps per pass at most (4 ms): the tensions stay fresh
+MAX_BATCH_STEPS = 20  # physics steps per pass at most (10 ms): the tensions stay fresh
+MIN_BATCH_STEPS = 4  # 2 ms
 MAX_BEHIND_STEPS = 200  # 100 ms: further behind the wall clock, the physics skips ahead
 
 
@@ -59,6 +63,11 @@ class PhysicsBus(servosim.SimBus):
         self.skipped = 0  # steps not taken because this process was kept off the CPU
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        # the physics rig's hooks, called in the physics thread with the lock held: `drive`
+        # before each pass gives the flange's commanded pose (position, quaternion x y z w),
+        # `observe` after it reads the world (its argument: the physics time, s)
+        self.drive: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+        self.observe: Callable[[float], None] | None = None
 
     def pulled_m(self) -> list[float]:
         """Each tendon's pulled length from its servo's pulley angle."""
@@ -90,13 +99,17 @@ class PhysicsBus(servosim.SimBus):
                 self.skipped += due - done - MAX_BEHIND_STEPS
                 done = due - MAX_BEHIND_STEPS
             n = min(due - done, MAX_BATCH_STEPS)
-            if n <= 0:
-                time.sleep(h / 2)
+            if n < MIN_BATCH_STEPS:  # a pass has its cost (the interpreter's lock): not for one step
+                time.sleep(h * (MIN_BATCH_STEPS - n))
                 continue
             with self.lock:
+                if self.drive is not None:
+                    self.world.set_target(*self.drive())
                 self.world.set_pull(self.pulled_m())
                 self.world.step(n)
                 tension = self.world.tension()
+                if self.observe is not None:
+                    self.observe((self.steps + n) * h)
             for load, t in zip(self.loads, tension):
                 load.tension_n = float(t)
             done += n

@@ -68,7 +68,12 @@ def stacked(w: PhysicsWorld, large: str, small: str, settle_s: float = 1.0) -> O
     if _tilt_deg(w, small) > UPRIGHT_DEG:
         return Outcome(False, 0.0, f"the small cup fell over (tilted {_tilt_deg(w, small):.0f} deg)")
     if abs(gap) > 0.015 or off > sm.diameter_m / 2:
-        where = "on the table" if _bottom_z(w, large) < w.spec.table_z + LIFTED_M else f"{_mm(gap)} above the small cup's rim"
+        if tilt > UPRIGHT_DEG:
+            where = f"lying tilted {tilt:.0f} deg"
+        elif _bottom_z(w, large) < w.spec.table_z + LIFTED_M:
+            where = "on the table"
+        else:
+            where = f"{_mm(gap)} above the small cup's rim"
         return Outcome(False, 0.0, f"the large cup is {where}, {_mm(off)} from the small cup's axis")
     if tilt > UPRIGHT_DEG:
         return Outcome(False, 0.0, f"the large cup lies on the small one tilted {tilt:.0f} deg")

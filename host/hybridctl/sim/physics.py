@@ -89,6 +89,7 @@ CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, criticall
 # (1e-9) is too small for the solver at 0.5 ms; 1e-8 changes no static shape
 ARMATURE = 1e-8
 TIMESTEP_S = 0.0005
+CONTROL_STEPS = 2  # the impedance law's period in steps: 1 ms, the Panda's control rate
 DOWN_XYZW = np.array([1.0, 0.0, 0.0, 0.0])  # the flange's z (and the soft arm) pointing down
 GRAVITY = 9.81
 
@@ -179,9 +180,12 @@ class CupSpec:
         )
         for i in range(n):
             a = 2 * math.pi * i / n
+            # the wall stands on the base, clear of the table: only the base touches it (the
+            # pieces' corners on the table were 128 contacts a cup, half the step's cost)
+            hw = (self.height_m - self.wall_m) / 2
             geoms += (
-                f'<geom type="box" size="{self.wall_m / 2} {half_w} {self.height_m / 2}" '
-                f'pos="{(r - self.wall_m / 2) * math.cos(a):.6f} {(r - self.wall_m / 2) * math.sin(a):.6f} {self.height_m / 2}" '
+                f'<geom type="box" size="{self.wall_m / 2} {half_w} {hw}" '
+                f'pos="{(r - self.wall_m / 2) * math.cos(a):.6f} {(r - self.wall_m / 2) * math.sin(a):.6f} {self.wall_m + hw + 1e-4}" '
                 f'euler="0 0 {math.degrees(a):.4f}" mass="{m_piece}" friction="{self.friction} 0.005 0.0001" '
                 'contype="1" conaffinity="3" rgba="0.2 0.4 0.9 1"/>'
             )
@@ -357,6 +361,7 @@ class PhysicsWorld:
         self.target_pos = np.array(self.data.xpos[self.flange])
         self.target_R = np.array(self.data.xmat[self.flange]).reshape(3, 3)
         self.pull = np.zeros(2)
+        self._phase = 0  # steps since the impedance's wrench was last computed
         self.place(self.target_pos, DOWN_XYZW)
 
     def place(self, pos, quat_xyzw) -> None:
@@ -410,9 +415,16 @@ class PhysicsWorld:
         d.xfrc_applied[b, 3:] = tau
 
     def step(self, n: int = 1) -> None:
-        for _ in range(n):
-            self._impedance()
-            self.mj.mj_step(self.model, self.data)
+        """n physics steps. The impedance's wrench is computed every CONTROL_STEPS steps
+        and held between (the Panda's controller runs at 1 kHz): MuJoCo takes those steps
+        in one call, without the interpreter."""
+        while n > 0:
+            k = min(n, CONTROL_STEPS - self._phase)
+            if self._phase == 0:
+                self._impedance()
+            self.mj.mj_step(self.model, self.data, nstep=k)
+            self._phase = (self._phase + k) % CONTROL_STEPS
+            n -= k
 
     def run(self, seconds: float) -> None:
         self.step(int(round(seconds / self.model.opt.timestep)))
@@ -451,6 +463,30 @@ class PhysicsWorld:
         v = np.zeros(6)
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self.model.body(name).id, v, 0)
         return float(np.linalg.norm(v[3:]))
+
+    def put(self, name: str, x: float, y: float, yaw_deg: float) -> None:
+        """Move an object to (x, y) on the table, turned by yaw about the vertical, at rest
+        (a free body through its joint, a fixed one, as the walls, through the model)."""
+        b = self.model.body(name)
+        h = math.radians(yaw_deg) / 2
+        wxyz = [math.cos(h), 0.0, 0.0, math.sin(h)]
+        if b.jntnum[0] > 0:
+            j = self.model.joint(int(b.jntadr[0]))
+            a, v = int(j.qposadr[0]), int(j.dofadr[0])
+            self.data.qpos[a : a + 2] = [x, y]
+            self.data.qpos[a + 3 : a + 7] = wxyz
+            self.data.qvel[v : v + 6] = 0.0
+        else:
+            self.model.body_pos[b.id][:2] = [x, y]
+            self.model.body_quat[b.id] = wxyz
+        self.mj.mj_forward(self.model, self.data)
+
+    def xy_yaw(self, name: str) -> tuple[float, float, float]:
+        """Where an object is on the table: x, y and its turn about the vertical (deg)."""
+        b = self.model.body(name).id
+        R = self.data.xmat[b].reshape(3, 3)
+        p = self.data.xpos[b]
+        return float(p[0]), float(p[1]), math.degrees(math.atan2(R[1, 0], R[0, 0]))
 
     def state(self) -> np.ndarray:
         return np.concatenate([self.data.qpos, self.data.qvel])

@@ -29,10 +29,11 @@ class SimRig(Rig):
         self.task = task
         self.scene = scene
         self.tmp = tempfile.mkdtemp(prefix="hybridctl-rig-")
-        self.emulator = Emulator(os.path.join(self.tmp, "board"), runtime, storage_dir=os.path.join(self.tmp, "flash"))
+        self.emulator = self._make_emulator(runtime)
         with ExitStack() as undo:
             undo.callback(self.close)
             self.emulator.start()
+            self._started()
             assert self.emulator.link is not None
             self.board = BoardClient(SerialLink(self.emulator.link)).open()
             self.board.connect()
@@ -42,18 +43,33 @@ class SimRig(Rig):
             # HIL suite checks the defaults)
             self.board.set_param("stall_ms", 500)
             self.board.set_param("ref_timeout_ms", 300)
-            self.robot = SimPanda(limits=workspace_limits(task, 0.05))
+            self.robot = self._make_robot(workspace_limits(task, 0.05))
             self.robot.connect()
             self.robot.configure(task.tcp_m, task.load_kg, task.load_com_m)
-            self.camera = ArmCamera(self.robot, scene, seed=seed)
+            self.camera = ArmCamera(self.robot, self._seen(scene), seed=seed)
             self.detector = TagDetector()
             self.ee_T_cam = EE_T_CAM
             self.detection_worker()  # its start-up before any loop runs
             undo.pop_all()
 
+    # ---- what the physics rig (sim/physics_rig.py) puts in instead ------------------------
+
+    def _make_emulator(self, runtime: str) -> Emulator:
+        return Emulator(os.path.join(self.tmp, "board"), runtime, storage_dir=os.path.join(self.tmp, "flash"))
+
+    def _started(self) -> None:
+        """The emulated board is up."""
+
+    def _make_robot(self, limits) -> SimPanda:
+        return SimPanda(limits=limits)
+
+    def _seen(self, scene: Scene) -> Scene:
+        """What the camera sees of a scene: here, the scene itself."""
+        return scene
+
     def set_scene(self, scene: Scene) -> None:
         self.scene = scene
-        self.camera.scene = scene
+        self.camera.scene = self._seen(scene)
 
     def demonstrator(self) -> VirtualDemonstrator:
         return VirtualDemonstrator(self.task, self.scene, self.robot, self.press, self.release)

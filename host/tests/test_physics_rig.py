@@ -1,0 +1,48 @@
+"""The simulated rig on the physics (issue 15, item 6): the camera sees the objects where
+the physics has them, and `hybridctl demo --physics` judges every run by the objects."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from hybridctl.demo import demo  # noqa: E402
+from hybridctl.sim.physics_rig import PhysicsRig  # noqa: E402
+from hybridctl.sim.scene import demo_scene  # noqa: E402
+from hybridctl.task import load  # noqa: E402
+
+
+def test_the_camera_sees_the_tags_where_the_physics_has_the_objects():
+    """Move the pulling task's cylinder in the physics: the detected keypoint follows it
+    (pupil-apriltags on the rendered frame), and the robot's reading is the physics flange's."""
+    task = load("pull")
+    with PhysicsRig(task, demo_scene(task)) as rig:
+        with rig.bus.lock:
+            rig.world.put("object", 0.45, 0.10, 40.0)
+        seen = {k.tag_id: k.position for k in rig.look_and_detect()}
+        x, y, _ = rig.world.xy_yaw("object")
+        assert np.hypot(seen[14][0] - x, seen[14][1] - y) < 0.005, (seen[14], x, y)
+        assert np.hypot(x - 0.45, y - 0.10) < 0.002  # it stood where it was put
+        gx, gy, _ = rig.world.xy_yaw("goal")
+        assert np.hypot(seen[0][0] - gx, seen[0][1] - gy) < 0.005
+        # the reading is the physics flange plus the tool point, not the kinematic model's
+        assert rig.robot.flange is not None
+        p, _q = rig.robot.flange  # holding at the look pose: it moves by micrometres between the reads
+        assert np.allclose(rig.robot.pose().pos, p + np.array([0.0, 0.0, -0.28]), atol=1e-3)
+
+
+def test_demo_on_the_physics_judges_each_run_by_the_objects(tmp_path):
+    """One teach and one run of the stacking skill on the physics: the row carries the
+    judge's outcome and its reason, and the run counts as good only if the judge says so."""
+    ok, rows = demo(load("stack"), str(tmp_path), runs=1, seed=3, echo=lambda *_: None, plots=False, physics=True)
+    assert len(rows) == 1
+    row = rows[0]
+    assert row.outcome, row
+    assert row.outcome.startswith(("success", "failure")) and "cup" in row.outcome
+    assert ok == row.ok and (row.ok is False or row.outcome.startswith("success"))
+    saved = json.loads((tmp_path / "stack-results.json").read_text())
+    assert saved[0]["outcome"] == row.outcome
