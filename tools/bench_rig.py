@@ -1,9 +1,13 @@
 """The simulated rig's timing: 50 Hz loop jitter, pose-to-tendon skew, time to first motion.
 
-    python tools/bench_rig.py [--load N]
+    python tools/bench_rig.py [--load N] [--physics]
 
 With --load N, N CPU-bound processes at normal priority run beside the rig throughout (a
-busy machine: another test suite, a browser, a second rig's simulation).
+busy machine: another test suite, a browser, a second rig's simulation). With --physics
+the rig is the MuJoCo one (sim/physics_rig.py: the firmware's CPython runtime, its servos
+on the physics' tendons, the world stepped at 2 kHz in a thread of its own), and the
+figures add the share of real time the physics kept up with in teach and in run, and the
+run's outcome as the physics judges it.
 
 Teaches the stack task once on the simulated rig (emulated board under real MicroPython
 in its own process, simulated Panda, synthetic camera with detection running), then
@@ -37,6 +41,7 @@ from hybridctl import task as T  # noqa: E402
 from hybridctl.demos import read_demo  # noqa: E402
 from hybridctl.geometry import DOWN  # noqa: E402
 from hybridctl.run import run  # noqa: E402
+from hybridctl.sim.physics_rig import PhysicsRig  # noqa: E402
 from hybridctl.sim.rig import SimRig  # noqa: E402
 from hybridctl.sim.scene import demo_scene, random_scene  # noqa: E402
 from hybridctl.teach import teach  # noqa: E402
@@ -50,27 +55,38 @@ def pct(a):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--load", type=int, default=0, help="CPU-bound processes to run beside the rig")
+    ap.add_argument("--physics", action="store_true", help="the MuJoCo rig (sim/physics_rig.py)")
     args = ap.parse_args()
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
     try:
-        return bench(args.load)
+        return bench(args.load, args.physics)
     finally:
         for h in hogs:
             h.kill()
             h.wait()
 
 
-def bench(load):
+def bench(load, physics=False):
     task = T.load("stack")
-    with tempfile.TemporaryDirectory() as d, SimRig(task, demo_scene(task), runtime="micropython") as rig:
+    if physics:
+        rig_ = PhysicsRig(task, demo_scene(task))
+    else:
+        rig_ = SimRig(task, demo_scene(task), runtime="micropython")
+    pace_teach = pace_run = outcome = None
+    with tempfile.TemporaryDirectory() as d, rig_ as rig:
         dem = rig.demonstrator()
         tr = teach(rig, os.path.join(d, "demo.mcap"), dem)
+        if physics:
+            pace_teach = rig.pace()
         demo = read_demo(os.path.join(d, "demo.mcap"))
         states = []
         rig.board.on_state.append(states.append)
         rig.set_scene(random_scene(task, np.random.default_rng(3)))
         rig.robot.move_to(task.look_pos, DOWN, speed_m_s=0.25)
         r = run(rig, [demo], None)
+        if physics:
+            pace_run = rig.pace()
+            outcome = rig.outcome()
         rig.board.on_state.remove(states.append)
         zero = rig.emulator.board_zero_us
     skew, naive = [], []
@@ -79,9 +95,15 @@ def bench(load):
         skew.append(abs(s.host_us - true) / 1000)
         naive.append(abs(s.received_us - true) / 1000)
     print(
-        "bench_rig (simulated rig: board under MicroPython, simulated Panda, synthetic camera + detection; %d busy processes beside it)"
-        % load
+        "bench_rig (simulated rig%s: board under %s, simulated Panda, synthetic camera + detection; %d busy processes beside it)"
+        % (" on the physics" if physics else "", "CPython" if physics else "MicroPython", load)
     )
+    if physics:
+        print(
+            "  physics (0.5 ms steps in real time): kept %.0f %% of the wall clock in teach, %.0f %% in run (the rest skipped)"
+            % (100 * pace_teach, 100 * pace_run)
+        )
+        print("  the run's outcome: %s (%s)" % ("success" if outcome.ok else "failure", outcome.reason))
     print("  loop scheduling: %s" % tr.loop.realtime)
     print("  teach loop 50 Hz: period jitter %s ms, %d overruns" % (pct_d(tr.loop.jitter_ms), tr.loop.overruns))
     print(
