@@ -5,7 +5,7 @@
 With --load N, N CPU-bound processes at normal priority run beside the rig throughout (a
 busy machine: another test suite, a browser, a second rig's simulation). With --physics
 the rig is the MuJoCo one (sim/physics_rig.py: the firmware's CPython runtime, its servos
-on the physics' tendons, the world stepped at 2 kHz in a thread of its own), and the
+on the physics' tendons, the world stepped at 1 kHz in a thread of its own), and the
 figures add the share of real time the physics kept up with in teach and in run, and the
 run's outcome as the physics judges it.
 
@@ -100,7 +100,7 @@ def bench(load, physics=False):
     )
     if physics:
         print(
-            "  physics (0.5 ms steps in real time): kept %.0f %% of the wall clock in teach, %.0f %% in run (the rest skipped)"
+            "  physics (1 ms steps in real time): kept %.0f %% of the wall clock in teach, %.0f %% in run (the rest skipped)"
             % (100 * pace_teach, 100 * pace_run)
         )
         print("  the run's outcome: %s (%s)" % ("success" if outcome.ok else "failure", outcome.reason))

@@ -83,6 +83,14 @@ def helper_priority() -> str:
     return _enter_realtime(offset=-1)[0]
 
 
+def world_priority() -> str:
+    """Call at the start of the physics rig's world thread (sim/coupling.py): it stands for
+    the physical world, which never waits for a busy computer, so where permitted it runs at
+    a real-time priority below the loops' and their helpers'. It sleeps whenever it has
+    caught up with the wall clock, so it takes no more of a core than the physics costs."""
+    return _enter_realtime(offset=-2)[0]
+
+
 def child_helper_priority() -> None:
     """A subprocess `preexec_fn`: the child (the emulated board's MicroPython interpreter,
     which stands for a microcontroller of its own) runs at the helpers' real-time priority

@@ -4,6 +4,7 @@ the physics has them, and `hybridctl demo --physics` judges every run by the obj
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -31,8 +32,12 @@ def test_the_camera_sees_the_tags_where_the_physics_has_the_objects():
         assert np.hypot(seen[0][0] - gx, seen[0][1] - gy) < 0.005
         # the reading is the physics flange plus the tool point, not the kinematic model's
         assert rig.robot.flange is not None
-        p, _q = rig.robot.flange  # holding at the look pose: it moves by micrometres between the reads
-        assert np.allclose(rig.robot.pose().pos, p + np.array([0.0, 0.0, -0.28]), atol=1e-3)
+        p, _q, t_us = rig.robot.flange  # holding at the look pose: it moves by micrometres between the reads
+        pose = rig.robot.pose()
+        assert np.allclose(pose.pos, p + np.array([0.0, 0.0, -0.28]), atol=1e-3)
+        # stamped with the time the physics' state stands for: at most a pass (10 ms) old
+        assert t_us <= pose.t_us <= time.perf_counter() * 1e6
+        assert time.perf_counter() * 1e6 - pose.t_us < 200e3
 
 
 def test_demo_on_the_physics_judges_each_run_by_the_objects(tmp_path):

@@ -11,7 +11,7 @@ servo, and the firmware sees its length stay short of the reference with its out
 limit (STATE.len_um, STATE.out).
 
 The coupling is a few milliseconds late (the motors see the tension of the last physics
-pass, at most 4 ms old): against the cable-and-motor mode's ~0.5 s period.
+pass, at most 10 ms old): against the cable-and-motor mode's ~0.5 s period.
 
 CPython only: the firmware's MicroPython runtime simulates its servos in its own process
 (the emulator refuses the combination).
@@ -27,12 +27,13 @@ import numpy as np
 
 from boardsim import servos as servosim
 
+from ..loop import world_priority
 from .physics import PhysicsWorld
 
 PULLEY_RADIUS_M = 0.01  # the board's default pulley_radius_um (firmware/README.md)
-MAX_BATCH_STEPS = 20  # physics steps per pass at most (10 ms): the tensions stay fresh
-MIN_BATCH_STEPS = 4  # 2 ms
-MAX_BEHIND_STEPS = 200  # 100 ms: further behind the wall clock, the physics skips ahead
+MAX_BATCH_S = 0.01  # physics time per pass at most: the tensions stay fresh
+MIN_BATCH_S = 0.002  # and at least: a pass has its cost (the interpreter's lock)
+MAX_BEHIND_S = 0.1  # further behind the wall clock, the physics skips ahead
 
 
 class _PulleyLoad(servosim.Load):
@@ -61,20 +62,22 @@ class PhysicsBus(servosim.SimBus):
         self.lock = threading.Lock()  # the rig's arm thread moves the flange target meanwhile
         self.steps = 0  # physics steps taken
         self.skipped = 0  # steps not taken because this process was kept off the CPU
+        self.skips = 0  # how many times it skipped ahead
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         # the physics rig's hooks, called in the physics thread with the lock held: `drive`
         # before each pass gives the flange's commanded pose (position, quaternion x y z w),
-        # `observe` after it reads the world (its argument: the physics time, s)
+        # `observe` after it reads the world (its arguments: the physics time, and the
+        # perf-counter time the world's state stands for, s)
         self.drive: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
-        self.observe: Callable[[float], None] | None = None
+        self.observe: Callable[[float, float], None] | None = None
 
     def pulled_m(self) -> list[float]:
         """Each tendon's pulled length from its servo's pulley angle."""
         return [d * self.r * self.servos[i].theta for i, d in zip(self.order, self.directions)]
 
     # ---- the physics, in its own thread -------------------------------------------------
-    # Stepped in the board's loop it would take 1.2 ms of each 2 ms period (four 0.5 ms
+    # Stepped in the board's loop it would take 0.4-1 ms of each 2 ms period (two 1 ms
     # steps) and the loop would overrun; MuJoCo releases the interpreter lock while it
     # steps, so in a thread of its own it runs beside the firmware on the second core.
 
@@ -90,17 +93,20 @@ class PhysicsBus(servosim.SimBus):
             self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
+        world_priority()
         h = float(self.world.model.opt.timestep)
+        max_batch, min_batch, max_behind = (max(1, round(v / h)) for v in (MAX_BATCH_S, MIN_BATCH_S, MAX_BEHIND_S))
         t0 = time.perf_counter()
         done = 0
         while not self._stop.is_set():
             due = int((time.perf_counter() - t0) / h)
-            if due - done > MAX_BEHIND_STEPS:  # a stall of this process: skip, do not race
-                self.skipped += due - done - MAX_BEHIND_STEPS
-                done = due - MAX_BEHIND_STEPS
-            n = min(due - done, MAX_BATCH_STEPS)
-            if n < MIN_BATCH_STEPS:  # a pass has its cost (the interpreter's lock): not for one step
-                time.sleep(h * (MIN_BATCH_STEPS - n))
+            if due - done > max_behind:  # a stall of this process: skip, do not race
+                self.skipped += due - done - max_behind
+                self.skips += 1
+                done = due - max_behind
+            n = min(due - done, max_batch)
+            if n < min_batch:
+                time.sleep(h * (min_batch - n))
                 continue
             with self.lock:
                 if self.drive is not None:
@@ -109,7 +115,8 @@ class PhysicsBus(servosim.SimBus):
                 self.world.step(n)
                 tension = self.world.tension()
                 if self.observe is not None:
-                    self.observe((self.steps + n) * h)
+                    # the physics time, and the wall-clock time the world now stands at
+                    self.observe((self.steps + n) * h, t0 + (done + n) * h)
             for load, t in zip(self.loads, tension):
                 load.tension_n = float(t)
             done += n

@@ -24,7 +24,7 @@ cast in Ecoflex 00-50. Material (Smooth-On's technical bulletin for Ecoflex 00-5
 It is a chain of SEGMENTS capsules, each hung from the previous one by two bending hinges
 (stiffness E I / l, l the segment's length, I = pi r^4 / 4 at its mid radius) and one twisting hinge
 (G J / l, J = pi r^4 / 2), with Kelvin-Voigt damping (stiffness x 10 ms: the rubber's
-viscous loss, which also keeps the chain quiet at the 0.5 ms step); each segment's mass is
+viscous loss, which also keeps the chain quiet at the 1 ms step); each segment's mass is
 that of its frustum of rubber (not the capsule's, whose end caps would double the mass at
 the base). The segments collide with each other (the rubber does not pass through itself)
 and with the objects and the table.
@@ -47,7 +47,10 @@ longer than the cable the pulley leaves out (rest length - pulled length), a lim
 length that the constraint solver holds (CABLE_SOLREF: 4 ms, critically damped; it can only
 pull), so the tension the physics produces is the limit's force, and that loads the motor.
 (A stiff spring for the cable, 4000 N/m, made the chain diverge in contact under strong
-pulls at the 0.5 ms step; the constraint is solved implicitly.)
+pulls at a 0.5 ms step; the constraint is solved implicitly.) The step is 1 ms, the Panda's
+control period, at which the impedance's wrench is computed too: every test of
+tests/test_physics.py gives the same numbers as at 0.5 ms, at half the cost, which is what
+lets the physics keep up with the wall clock beside the rest of the rig on two cores.
 
 What it shows (tests/test_physics.py, tools/bench_physics.py): held level at a 500th of
 gravity the tip deflects as the chain's own statics say (within 2 %) and 18 % more than the
@@ -86,10 +89,10 @@ RUBBER_FRICTION = 1.0
 VISCOUS_S = 0.01  # Kelvin-Voigt: damping = stiffness x this
 CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, critically damped
 # kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
-# (1e-9) is too small for the solver at 0.5 ms; 1e-8 changes no static shape
+# (1e-9) is too small for the solver at 1 ms; 1e-8 changes no static shape
 ARMATURE = 1e-8
-TIMESTEP_S = 0.0005
-CONTROL_STEPS = 2  # the impedance law's period in steps: 1 ms, the Panda's control rate
+TIMESTEP_S = 0.001
+CONTROL_STEPS = 1  # the impedance law's period in steps: 1 ms, the Panda's control rate
 DOWN_XYZW = np.array([1.0, 0.0, 0.0, 0.0])  # the flange's z (and the soft arm) pointing down
 GRAVITY = 9.81
 
@@ -339,7 +342,7 @@ def _rotvec(R: np.ndarray) -> np.ndarray:
 
 
 class PhysicsWorld:
-    """The world stepped at 2 kHz: the flange held to a commanded pose by the impedance, the
+    """The world stepped at 1 kHz (TIMESTEP_S): the flange held to a commanded pose by the impedance, the
     tendons pulled by given lengths."""
 
     def __init__(self, spec: WorldSpec | None = None) -> None:
@@ -379,12 +382,13 @@ class PhysicsWorld:
         self.set_pull(self.pull)
 
     def lock_arm(self, stiffness_nm_rad: float = 100.0) -> None:
-        """Make every bending hinge of the arm this stiff: the arm held by something that does
-        not give (a servo pulling its tendon then stalls). The hinges get 1e-3 kg m^2 of
-        armature and matching damping, so that the stiff springs stay stable at the 0.5 ms
+        """Make every hinge of the arm this stiff, twist too: the arm held by something that
+        does not give (a servo pulling its tendon then stalls; a free twist would let the
+        channels wind round the axis and shorten the tendon's path instead). The hinges get 1e-3 kg m^2 of
+        armature and matching damping, so that the stiff springs stay stable at the 1 ms
         step (no effect on the static shape this is for)."""
         for i in range(self.spec.arm.segments):
-            for axis in ("bx", "by"):
+            for axis in ("bx", "by", "tz"):
                 j = self.model.joint(f"{axis}{i}")
                 self.model.jnt_stiffness[j.id] = stiffness_nm_rad
                 self.model.dof_armature[j.dofadr[0]] = 1e-3

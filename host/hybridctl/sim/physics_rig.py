@@ -69,9 +69,11 @@ class PhysicsPanda(SimPanda):
 
     def __init__(self, limits) -> None:
         super().__init__(limits=limits)
-        # the physics flange's last pose (position, quaternion x y z w), set by the physics
-        # thread after each pass: reading it never waits for the physics
-        self.flange: tuple[np.ndarray, np.ndarray] | None = None
+        # the physics flange's last pose (position, quaternion x y z w, and the perf-counter
+        # microseconds it stands for), set by the physics thread after each pass: reading it
+        # never waits for the physics, and the reading carries the time of the state it
+        # describes (up to a pass, 10 ms, old), as the robot's readings do
+        self.flange: tuple[np.ndarray, np.ndarray, float] | None = None
 
     def commanded_flange(self) -> tuple[np.ndarray, np.ndarray]:
         """Where the impedance should hold the flange: the interpolated target while
@@ -87,8 +89,8 @@ class PhysicsPanda(SimPanda):
         if fl is None:
             return super().pose()
         self._check()
-        p, q = fl
-        return Pose(time.perf_counter() * 1e6, p + quat_to_matrix(q) @ self.tcp, q)
+        p, q, t_us = fl
+        return Pose(t_us, p + quat_to_matrix(q) @ self.tcp, q)
 
 
 class LiveScene(Scene):
@@ -140,10 +142,10 @@ class PhysicsRig(SimRig):
     def _seen(self, scene: Scene) -> Scene:
         return self.live
 
-    def _observe(self, t_s: float) -> None:
+    def _observe(self, t_s: float, t_wall_s: float) -> None:
         w = self.world
         q = w.data.xquat[w.flange]  # w x y z
-        self.robot.flange = (np.array(w.data.xpos[w.flange]), np.array([q[1], q[2], q[3], q[0]]))
+        self.robot.flange = (np.array(w.data.xpos[w.flange]), np.array([q[1], q[2], q[3], q[0]]), t_wall_s * 1e6)
         for tid, name in self.names.items():
             self.live.now[tid] = np.array(w.xy_yaw(name))
         if t_s - self._t_watch >= WATCH_EVERY_S:
@@ -155,7 +157,7 @@ class PhysicsRig(SimRig):
         flange is, a new watch."""
         with self.bus.lock:
             fl = self.robot.flange
-            pos, quat = fl if fl is not None else self._home_flange()
+            pos, quat = fl[:2] if fl is not None else self._home_flange()
             self.world.place(pos, quat)
             for tid, name in self.names.items():
                 self.world.put(name, *(float(v) for v in scene.objects[tid]))
