@@ -31,7 +31,7 @@ from ..loop import world_priority
 from .physics import PhysicsWorld
 
 PULLEY_RADIUS_M = 0.01  # the board's default pulley_radius_um (firmware/README.md)
-MAX_BATCH_S = 0.01  # physics time per pass at most: the tensions stay fresh
+MAX_BATCH_S = 0.004  # physics time per pass at most: the tensions stay fresh
 MIN_BATCH_S = 0.002  # and at least: a pass has its cost (the interpreter's lock)
 MAX_BEHIND_S = 0.1  # further behind the wall clock, the physics skips ahead
 
