@@ -1,5 +1,5 @@
 """The physics of the simulated rig in MuJoCo: the flange under Cartesian impedance, the
-tendon-driven soft arm, the table and the objects (issue 15; first part).
+tendon-driven soft arm, the table and the objects (issue 15).
 
 The flange is a free body of the impedance model's effective mass and inertia
 (robot/model.py: 3 kg, 0.05 kg m^2) pulled to the commanded pose by the Cartesian
@@ -63,11 +63,14 @@ The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a ba
 wall of boxes, flat goal markers, two walls with an opening between them; sim/outcomes.py judges a run by them with the paper's
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
-Not yet (issue 15): a grasp. Pulled 40-70 mm, the arm rolls up from its distal half
-into a spiral of 3-4 cm across, so in the set-ups tried (hanging beside a lying 7 cm
-cylinder; lying on the table tangent to a standing one, the flange tilted 45-88 deg and
-its tip 0-13 cm past the cylinder) the spiral forms beside the cylinder, touches it with
-two or three segments and leaves a 150 g cylinder on the table (tensions 1-3 N).
+Not yet (issue 15): a grasp. Pulled 25-70 mm the arm's distal part curls into a spiral
+3-4 cm across (the moment T d falls with the radius, the stiffness with its fourth power:
+the tip curls 125 times tighter than the base), so in the set-ups tried (hanging beside a
+lying 7 cm cylinder held in place, at 12 heights and offsets; lying on the table tangent to
+a standing one, the flange tilted 45-90 deg and its tip 0-13 cm past it) the spiral forms
+beside the cylinder or hooks over its top, touches it with one to three segments, and
+cradles nothing of 7 cm. The paper's arm must differ in what its text does not give (the
+channels' layout, an inner structure, the taper's profile).
 """
 
 from __future__ import annotations
