@@ -1,13 +1,15 @@
 """The simulated rig's timing: 50 Hz loop jitter, pose-to-tendon skew, time to first motion.
 
-    python tools/bench_rig.py [--load N] [--physics]
+    python tools/bench_rig.py [--load N] [--physics] [--live]
 
 With --load N, N CPU-bound processes at normal priority run beside the rig throughout (a
 busy machine: another test suite, a browser, a second rig's simulation). With --physics
 the rig is the MuJoCo one (sim/physics_rig.py: the firmware's CPython runtime, its servos
 on the physics' tendons, the world stepped at 1 kHz in a thread of its own), and the
 figures add the share of real time the physics kept up with in teach and in run, and the
-run's outcome as the physics judges it.
+run's outcome as the physics judges it. With --live the live view (live.py) serves it all
+to two Foxglove WebSocket clients, one reading everything, one stalled after subscribing:
+compare the loops' figures with a run without it.
 
 Teaches the stack task once on the simulated rig (emulated board under real MicroPython
 in its own process, simulated Panda, synthetic camera with detection running), then
@@ -40,6 +42,7 @@ sys.path.insert(0, ROOT)
 from hybridctl import task as T  # noqa: E402
 from hybridctl.demos import read_demo  # noqa: E402
 from hybridctl.geometry import DOWN  # noqa: E402
+from hybridctl.live import LiveView, Subscriber  # noqa: E402
 from hybridctl.run import run  # noqa: E402
 from hybridctl.sim.physics_rig import PhysicsRig  # noqa: E402
 from hybridctl.sim.rig import SimRig  # noqa: E402
@@ -56,23 +59,33 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--load", type=int, default=0, help="CPU-bound processes to run beside the rig")
     ap.add_argument("--physics", action="store_true", help="the MuJoCo rig (sim/physics_rig.py)")
+    ap.add_argument("--live", action="store_true", help="serve it live to a reading and a stalled client")
     args = ap.parse_args()
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
     try:
-        return bench(args.load, args.physics)
+        return bench(args.load, args.physics, args.live)
     finally:
         for h in hogs:
             h.kill()
             h.wait()
 
 
-def bench(load, physics=False):
+def bench(load, physics=False, live=False):
     task = T.load("stack")
     if physics:
         rig_ = PhysicsRig(task, demo_scene(task))
     else:
         rig_ = SimRig(task, demo_scene(task), runtime="micropython")
     pace_teach = pace_run = outcome = None
+    view = None
+    clients = []
+    if live:
+        view = LiveView("127.0.0.1:0")
+        view.tag_sizes = dict(task.sizes)
+        if physics:
+            view.world = rig_.live_scene()
+        rig_.live = view
+        clients = [Subscriber(view.url), Subscriber(view.url, slow=True)]
     with tempfile.TemporaryDirectory() as d, rig_ as rig:
         dem = rig.demonstrator()
         tr = teach(rig, os.path.join(d, "demo.mcap"), dem)
@@ -89,15 +102,36 @@ def bench(load, physics=False):
             outcome = rig.outcome()
         rig.board.on_state.remove(states.append)
         zero = rig.emulator.board_zero_us
+    if view is not None:
+        for c in clients:
+            c.close()
+        view.close()
     skew, naive = [], []
     for s in states:
         true = zero + s.board_us  # when the board's clock read that time, on the host clock
         skew.append(abs(s.host_us - true) / 1000)
         naive.append(abs(s.received_us - true) / 1000)
     print(
-        "bench_rig (simulated rig%s: board under %s, simulated Panda, synthetic camera + detection; %d busy processes beside it)"
-        % (" on the physics" if physics else "", "CPython" if physics else "MicroPython", load)
+        "bench_rig (simulated rig%s: board under %s, simulated Panda, synthetic camera + detection; %d busy processes beside it%s)"
+        % (
+            " on the physics" if physics else "",
+            "CPython" if physics else "MicroPython",
+            load,
+            "; served live to two clients" if live else "",
+        )
     )
+    if view is not None:
+        got = clients[0].got
+        print(
+            "  live view: %d messages published, %d dropped; the reading client got %d (%s), the stalled one %d"
+            % (
+                view.published,
+                view.dropped,
+                sum(len(v) for v in got.values()),
+                ", ".join("%s %d" % (t, len(v)) for t, v in sorted(got.items()) if not t.startswith("/keypoints")),
+                sum(len(v) for v in clients[1].got.values()),
+            )
+        )
     if physics:
         print(
             "  physics (1 ms steps in real time): kept %.0f %% of the wall clock in teach, %.0f %% in run (the rest skipped)"

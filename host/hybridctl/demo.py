@@ -10,6 +10,7 @@ tolerance is the task's [sim] tolerance_m.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -73,12 +74,14 @@ def demo(
     echo=print,
     plots: bool = True,
     physics: bool = False,
+    live=None,
 ) -> tuple[bool, list[RunRow]]:
     """Teach on the simulated rig, then run in `runs` random scenes. A run that is refused
     or ends early is a row of the table with its reason, and the next scene follows; the
     table and the JSON are written however the demo ends. With `physics` the rig is the
     MuJoCo one (sim/physics_rig.py, the firmware's CPython runtime) and a run succeeds only
-    if the task's judge says the objects ended as the skill wants."""
+    if the task's judge says the objects ended as the skill wants. `live(rig)`, if given, is
+    a context that opens the live view on the rig (cli/rig.py)."""
     os.makedirs(out_dir, exist_ok=True)
     rng = np.random.default_rng(seed)
     rows: list[RunRow] = []
@@ -89,7 +92,7 @@ def demo(
             runtime = "cpython"
         else:
             rig_ = SimRig(task, demo_scene(task), runtime=runtime, seed=seed)
-        with rig_ as rig:
+        with rig_ as rig, live(rig) if live is not None else contextlib.nullcontext():
             h = rig.board.hello
             assert h is not None
             echo(

@@ -98,6 +98,8 @@ class Recorder:
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self.closed = False
         self.counts: dict[str, int] = {}
+        # the live view (live.py), if one is open: every message written is offered to it
+        self.live: Any = None
         md = {"hybridctl": {"format": FORMAT_VERSION}}
         for name, data in (metadata or {}).items():
             md.setdefault(name, {}).update({k: str(v) for k, v in data.items()})
@@ -119,6 +121,8 @@ class Recorder:
                 raise RecordingError(f"{self.path} is closed")
             self._w.write_message(topic, self._schemas[schema], msg, log_time=int(t_ns), publish_time=int(t_ns))
             self.counts[topic] = self.counts.get(topic, 0) + 1
+        if self.live is not None:
+            self.live.offer(topic, schema, msg, t_ns)
 
     def flush(self) -> None:
         """Finish the chunk in progress and push it to disk."""
@@ -187,6 +191,30 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class LiveOnly(Recorder):
+    """A recorder without a file: what a run without --out shows in the live view."""
+
+    def __init__(self, live: Any) -> None:  # noqa: D107 - no file, no flusher
+        self.path = "(live view only)"
+        self.live = live
+        self.closed = False
+        self.counts = {}
+        self._lock = threading.RLock()
+
+    def _write(self, topic: str, schema: str, msg: dict, t_ns: int) -> None:
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        self.live.offer(topic, schema, msg, t_ns)
+
+    def flush(self) -> None:
+        pass
+
+    def metadata(self, name: str, data: dict[str, Any]) -> None:
+        pass
+
+    def close(self) -> None:
+        self.closed = True
 
 
 @dataclass

@@ -32,6 +32,9 @@ class Rig:
     detector: TagDetector
     ee_T_cam: np.ndarray
     kind = "rig"
+    # the live view in Foxglove (live.py, `--live`), when one is open: teach and run offer
+    # it what they record, the transported plan and camera frames
+    live: Any = None
     _worker: DetectionProcess | None = None
     _worker_failed = False
 

@@ -24,7 +24,7 @@ from .board import FAULT_NAMES, MODE_NAMES, BoardError, State
 from .geometry import resample_index, slerp_at
 from .link import LinkLost
 from .loop import LoopReport, PlanClock, RateLoop
-from .recording import Recorder
+from .recording import LiveOnly, Recorder
 from .rig import Rig
 from .robot.base import RobotError
 from .robot.model import PANDA, ArmModel
@@ -111,9 +111,14 @@ def run(
         result.aborted = "not confirmed"
         return result
     clock = Clock()
-    rec = None
+    rec: Recorder | None = None
     if out:
         rec = Recorder(out, {**rig.metadata(), "run": {"demo": demo.name, "targets": json.dumps(keypoints_to_json(targets))}})
+        rec.live = rig.live
+    elif rig.live is not None:
+        rec = LiveOnly(rig.live)
+    if rig.live is not None:
+        rig.live.set_plan(res.pos, res.sigma, rig.task.sigma_contact_m)
     Executor(rig, res, result, rec, clock, status).execute(t_run0)
     return result
 

@@ -119,6 +119,9 @@ class CameraStreamer:
                     found = [(k.tag_id, k.position, k.orientation_xyzw) for k in kps]
                 for tag_id, position, quat in found:
                     self.rec.keypoint(self.clock.ns(t_us), tag_id, position, quat)
+                live = getattr(self.rec, "live", None)
+                if live is not None:  # drawn and sent by the live view's own thread, at its rate
+                    live.offer_frame(self.clock.ns(t_us), frame, pose, found, cam.intr, self.rig.ee_T_cam)
                 self.frames += 1
                 self._streaming.set()
                 self.detections += len(found)

@@ -73,6 +73,7 @@ def teach(
     source = rig.look_and_detect()
     clock = Clock()
     rec = Recorder(out, {**rig.metadata(), "source_keypoints": {"json": json.dumps(keypoints_to_json(source))}})
+    rec.live = rig.live
     events: list[str] = []
     board, robot = rig.board, rig.robot
     loop = RateLoop(task.rate_hz, "teach")

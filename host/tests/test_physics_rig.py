@@ -1,9 +1,9 @@
 """The simulated rig on the physics (issue 15, item 6): the camera sees the objects where
-the physics has them, and `hybridctl demo --physics` judges every run by the objects."""
+the physics has them. (`hybridctl demo --physics` judging every run by the objects is
+tested with the live view, tests/test_live.py: one demo for both.)"""
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -11,7 +11,6 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from hybridctl.demo import demo  # noqa: E402
 from hybridctl.sim.physics_rig import PhysicsRig  # noqa: E402
 from hybridctl.sim.scene import demo_scene  # noqa: E402
 from hybridctl.task import load  # noqa: E402
@@ -40,14 +39,4 @@ def test_the_camera_sees_the_tags_where_the_physics_has_the_objects():
         assert time.perf_counter() * 1e6 - pose.t_us < 200e3
 
 
-def test_demo_on_the_physics_judges_each_run_by_the_objects(tmp_path):
-    """One teach and one run of the stacking skill on the physics: the row carries the
-    judge's outcome and its reason, and the run counts as good only if the judge says so."""
-    ok, rows = demo(load("stack"), str(tmp_path), runs=1, seed=3, echo=lambda *_: None, plots=False, physics=True)
-    assert len(rows) == 1
-    row = rows[0]
-    assert row.outcome, row
-    assert row.outcome.startswith(("success", "failure")) and "cup" in row.outcome
-    assert ok == row.ok and (row.ok is False or row.outcome.startswith("success"))
-    saved = json.loads((tmp_path / "stack-results.json").read_text())
-    assert saved[0]["outcome"] == row.outcome
+# `hybridctl demo --physics`, each run judged by the objects: tests/test_live.py (the same demo, served live)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import click
 
 from .errors import session_errors
@@ -31,6 +33,52 @@ def _rig_options(fn):
     ):
         fn = opt(fn)
     return fn
+
+
+def _live_option(fn):
+    return click.option(
+        "--live",
+        "live",
+        is_flag=False,
+        flag_value="127.0.0.1:8765",
+        default=None,
+        metavar="[HOST:PORT]",
+        help="watch it in Foxglove as it happens (127.0.0.1:8765 when given bare; needs hybridctl[live])",
+    )(fn)
+
+
+class _Live:
+    """Open the live view for a rig (or nothing without --live); closed on exit."""
+
+    def __init__(self, rig, address: str | None) -> None:
+        self.rig, self.address = rig, address
+        self.view: Any = None
+
+    def __enter__(self):
+        if self.address is None:
+            return None
+        from ..live import LiveError, LiveView
+
+        try:
+            view = LiveView(self.address)
+        except LiveError as e:
+            raise click.ClickException(str(e)) from None
+        view.tag_sizes = dict(self.rig.task.sizes)
+        view.table_z = float(self.rig.task.table_z or 0.0)
+        if hasattr(self.rig, "live_scene"):  # the physics rig: its arm and objects in the scene
+            view.world = self.rig.live_scene()
+        self.view = self.rig.live = view
+        click.echo(
+            f"live view: open Foxglove, 'Open connection', Foxglove WebSocket, {view.url} "
+            "(layout: tools/hybridctl.foxglove-layout.json)",
+            err=True,
+        )
+        return view
+
+    def __exit__(self, *exc) -> None:
+        if self.view is not None:
+            self.rig.live = None
+            self.view.close()
 
 
 def _check_recording(output: str, inputs: tuple = (), force: bool = False, interactive: bool = False) -> None:
@@ -65,8 +113,11 @@ def _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibrati
 )
 @click.option("--yes", is_flag=True, help="keep the recording without asking")
 @click.option("--force", is_flag=True, help="replace OUTPUT if it exists (else: asked before recording, or refused)")
+@_live_option
 @session_errors
-def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, output, max_s, yes, force) -> None:
+def teach_cmd(
+    task_name, sim, runtime, board_port, robot_host, camera, calibration, seed, output, max_s, yes, force, live
+) -> None:
     """Record one demonstration: source keypoints, then poses, tendons and tags at 50 Hz.
 
     On hardware: move the arm by hand, pull the tendons with the buttons; stop with Enter
@@ -81,7 +132,7 @@ def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibrati
     _check_recording(output, force=force or yes, interactive=sys.stdin.isatty())
     task, rig = _open_rig(task_name, sim, runtime, board_port, robot_host, camera, calibration, seed)
     stop = threading.Event()
-    with rig:
+    with rig, _Live(rig, live):
         dem = rig.demonstrator()
         if not sim and sys.stdin.isatty():
 
@@ -131,6 +182,7 @@ def teach_cmd(task_name, sim, runtime, board_port, robot_host, camera, calibrati
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="write the transport's plot before running")
 @click.option("--yes", is_flag=True, help="run without asking for confirmation")
 @click.option("--force", is_flag=True, help="replace the recording OUTPUT if it exists")
+@_live_option
 @session_errors
 def run_cmd(
     task_name,
@@ -148,6 +200,7 @@ def run_cmd(
     plot_path,
     yes,
     force,
+    live,
 ) -> None:
     """Repeat a taught skill in the scene in front of the robot."""
     import sys
@@ -184,7 +237,7 @@ def run_cmd(
             return True
         return click.confirm("execute?", default=False)
 
-    with rig:
+    with rig, _Live(rig, live):
         try:
             r = run(rig, demos, output, speed, confirm, status=lambda s: click.echo("\r" + s, nl=False, err=True))
         except RunRefused as e:
@@ -222,8 +275,9 @@ def run_cmd(
     help="the MuJoCo rig: the soft arm, the objects and their contacts; a run is judged by where the objects end "
     "(the firmware's CPython runtime)",
 )
+@_live_option
 @session_errors
-def demo_cmd(task_name, runs, out_dir, seed, runtime, physics) -> None:
+def demo_cmd(task_name, runs, out_dir, seed, runtime, physics, live) -> None:
     """Teach a skill on the simulated rig, run it in new random scenes, print the results."""
     import os
 
@@ -248,6 +302,15 @@ def demo_cmd(task_name, runs, out_dir, seed, runtime, physics) -> None:
             "--physics runs the firmware's CPython runtime (the MicroPython runtime simulates its servos in its own "
             "process): leave out --runtime or give --runtime cpython"
         )
-    ok, _rows = demo(task, out_dir, runs, seed, runtime, echo=click.echo, physics=physics)
+    ok, _rows = demo(
+        task,
+        out_dir,
+        runs,
+        seed,
+        runtime,
+        echo=click.echo,
+        physics=physics,
+        live=(lambda rig: _Live(rig, live)) if live else None,
+    )
     if not ok:
         raise SystemExit(1)

@@ -94,6 +94,13 @@ class SimPanda(Robot):
                 return self._hist[-2]
             return Pose(_now_us(), self.pos.copy(), self.quat.copy())
 
+    def grip(self) -> np.ndarray:
+        """Where a hand taking hold of the arm takes it: the arm's own position (the simulated
+        state, not a reading: on the physics rig the readings come from the physics and may
+        lag it)."""
+        with self._lock:
+            return self.pos.copy()
+
     def teaching(self, on: bool) -> None:
         self._check()
         with self._lock:

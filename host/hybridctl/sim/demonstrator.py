@@ -70,7 +70,7 @@ class VirtualDemonstrator:
         helper_priority()  # the person's hand: not to be starved by the detection process
         try:
             held: list[int] = []
-            p = self.robot.pose().pos
+            p = self.robot.grip()  # the hand takes the arm where it is
             for i, st in enumerate(self.task.sim_steps):
                 goal, _ = self.target(st)
                 for b in held:

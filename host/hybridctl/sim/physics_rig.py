@@ -21,12 +21,15 @@ busy machine it falls behind and skips ahead (counted in `bus.skipped`).
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from ..emulator import Emulator
 from ..geometry import quat_to_matrix
+from ..live import color_msg, pose_msg
 from ..robot.base import Pose
 from ..task import Task
 from . import outcomes as judges
@@ -116,7 +119,7 @@ class PhysicsRig(SimRig):
     def __init__(self, task: Task, scene: Scene, seed: int = 0) -> None:
         self.world = PhysicsWorld(world_spec(task, scene))
         self.bus = PhysicsBus(self.world)
-        self.live = LiveScene(scene)
+        self.seen = LiveScene(scene)
         self.names = {tid: task.tags[tid].name for tid in task.sim_objects}
         self.watch = judges.Watch()
         self._t_watch = -1.0
@@ -140,14 +143,14 @@ class PhysicsRig(SimRig):
         return PhysicsPanda(limits)
 
     def _seen(self, scene: Scene) -> Scene:
-        return self.live
+        return self.seen
 
     def _observe(self, t_s: float, t_wall_s: float) -> None:
         w = self.world
         q = w.data.xquat[w.flange]  # w x y z
         self.robot.flange = (np.array(w.data.xpos[w.flange]), np.array([q[1], q[2], q[3], q[0]]), t_wall_s * 1e6)
         for tid, name in self.names.items():
-            self.live.now[tid] = np.array(w.xy_yaw(name))
+            self.seen.now[tid] = np.array(w.xy_yaw(name))
         if t_s - self._t_watch >= WATCH_EVERY_S:
             self._t_watch = t_s
             self.watch.see(w, t_s)
@@ -161,13 +164,13 @@ class PhysicsRig(SimRig):
             self.world.place(pos, quat)
             for tid, name in self.names.items():
                 self.world.put(name, *(float(v) for v in scene.objects[tid]))
-            self.live.objects = {k: v.copy() for k, v in scene.objects.items()}
-            self.live.now = {k: v.copy() for k, v in scene.objects.items()}
+            self.seen.objects = {k: v.copy() for k, v in scene.objects.items()}
+            self.seen.now = {k: v.copy() for k, v in scene.objects.items()}
             self.watch = judges.Watch()
             self._t_watch = -1.0
             self._since = (self.bus.steps, self.bus.skipped)
         self.scene = scene
-        self.camera.scene = self.live
+        self.camera.scene = self.seen
 
     def pace(self) -> float:
         """The share of the wall clock the physics kept up with since the scene was set (1:
@@ -194,6 +197,10 @@ class PhysicsRig(SimRig):
                 return judges.pick_and_place(w, self.watch, names[0], names[1])
             return judges.through_opening(w, self.watch, names[0], names[1])
 
+    def live_scene(self) -> Callable[[], list]:
+        """The soft arm and the objects for the live view's 3-D scene (live.py)."""
+        return scene_entities(self.world)
+
     def close(self) -> None:
         bus = getattr(self, "bus", None)
         try:
@@ -201,3 +208,81 @@ class PhysicsRig(SimRig):
         finally:
             if bus is not None:
                 bus.stop()
+
+
+def scene_entities(world) -> Callable[[], list]:
+    """For the live view's 3-D scene (live.py): the physics rig's soft arm (its segments
+    as cylinders) and objects (cylinders, cups and markers as cylinders, walls as boxes),
+    where the physics has them when called."""
+    from foxglove.messages import CubePrimitive, CylinderPrimitive, SceneEntity, Vector3
+
+    arm = world.spec.arm
+
+    def entities() -> list:
+        d = world.data
+        segs = []
+        for i in range(arm.segments):
+            b = world.model.body(f"seg{i}").id
+            R = d.xmat[b].reshape(3, 3)
+            mid = d.xpos[b] + R[:, 2] * (arm.seg_len / 2)
+            q = d.xquat[b]
+            rm = arm.segment(i)[0]
+            segs.append(
+                CylinderPrimitive(
+                    pose=pose_msg(mid, (q[1], q[2], q[3], q[0])),
+                    size=Vector3(x=2 * rm, y=2 * rm, z=arm.seg_len),
+                    bottom_scale=1.0,
+                    top_scale=1.0,
+                    color=color_msg(0.95, 0.55, 0.45),
+                )
+            )
+        out = [SceneEntity(id="soft_arm", frame_id="panda_link0", cylinders=segs)]
+        for o in world.spec.objects:
+            b = world.model.body(o.name).id
+            q = d.xquat[b]
+            pose = pose_msg(d.xpos[b], (q[1], q[2], q[3], q[0]))
+            if isinstance(o, (CylinderSpec, CupSpec, MarkerSpec)):
+                h = o.height_m if not isinstance(o, MarkerSpec) else 0.001
+                z0 = 0.0 if isinstance(o, CylinderSpec) else h / 2  # a cup's origin is its base
+                R = quat_to_matrix(np.array([q[1], q[2], q[3], q[0]]))
+                centre = d.xpos[b] + R[:, 2] * z0
+                rgb = (
+                    (0.8, 0.1, 0.1)
+                    if isinstance(o, CylinderSpec)
+                    else (0.2, 0.4, 0.9)
+                    if isinstance(o, CupSpec)
+                    else (0.1, 0.7, 0.1)
+                )
+                out.append(
+                    SceneEntity(
+                        id=o.name,
+                        frame_id="panda_link0",
+                        cylinders=[
+                            CylinderPrimitive(
+                                pose=pose_msg(centre, (q[1], q[2], q[3], q[0])),
+                                size=Vector3(x=o.diameter_m, y=o.diameter_m, z=h),
+                                bottom_scale=1.0,
+                                top_scale=1.0,
+                                color=color_msg(*rgb, 0.8),
+                            )
+                        ],
+                    )
+                )
+            elif isinstance(o, WallsSpec):
+                half = o.opening_m / 2 + o.length_m / 2
+                yaw = math.radians(o.yaw_deg)
+                cubes = []
+                for side in (-1, 1):
+                    c = np.array([o.x - side * half * math.sin(yaw), o.y + side * half * math.cos(yaw), o.height_m / 2])
+                    cubes.append(
+                        CubePrimitive(
+                            pose=pose_msg(c, (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))),
+                            size=Vector3(x=o.thickness_m, y=o.length_m, z=o.height_m),
+                            color=color_msg(0.6, 0.6, 0.6, 0.8),
+                        )
+                    )
+                out.append(SceneEntity(id=o.name, frame_id="panda_link0", cubes=cubes))
+            del pose
+        return out
+
+    return entities

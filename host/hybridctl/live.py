@@ -1,0 +1,407 @@
+"""See it live (issue 17): teach, run and demo streamed to Foxglove as they happen.
+
+`LiveView` serves the Foxglove WebSocket protocol with the `foxglove-sdk` package (the
+optional extra `hybridctl[live]`), on 127.0.0.1:8765 unless told otherwise:
+- every topic of the MCAP recording (recording.py), with the same ROS 2 message types and
+  CDR payloads: the recorder hands each message to `offer` as it writes it;
+- `/scene` (foxglove.SceneUpdate, up to 10 Hz): the table, the tags as framed squares at
+  their detected poses, the tool's path so far, the transported plan with the GP's
+  uncertainty as colour (blue certain, red at the preflight's limit), and on the physics rig
+  the soft arm's segments and the objects where the physics has them;
+- `/camera/image` (foxglove.RawImage, mono8, up to 2 Hz): the camera's frame with the
+  detected tags' outlines drawn on it.
+
+Nothing of it runs on the 50 Hz loops' threads: `offer` appends to a bounded queue (the
+oldest message is dropped when a publisher falls behind), and a thread of its own at
+normal priority serialises and publishes. A client that connects late, stalls or goes
+away changes nothing for the rig; a client that connects late sees the scene from then on.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from .geometry import quat_to_matrix
+from .recording import MSGDEFS
+
+DEFAULT_ADDRESS = "127.0.0.1:8765"
+# what the live view serves: the recording's topics (keypoints as /keypoints/tag_<id>), the
+# 3-D scene and the camera image; tools/hybridctl.foxglove-layout.json shows them
+LIVE_TOPICS = ("/tool/pose", "/tendon/state", "/tendon/reference", "/buttons", "/events", "/scene", "/camera/image")
+SCENE_HZ = 10.0
+IMAGE_HZ = 2.0
+QUEUE = 4000  # messages waiting at most (80 s of one 50 Hz topic): beyond, the oldest go
+PATH_POINTS = 3000  # the tool path's last points in the scene (60 s at 50 Hz)
+
+
+class LiveError(RuntimeError):
+    """The live view cannot start; the message says why and what to do."""
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """HOST:PORT (or :PORT, or PORT) -> (host, port), checked."""
+    host, _, port = text.rpartition(":") if ":" in text else ("", "", text)
+    host = host or "127.0.0.1"
+    try:
+        p = int(port)
+    except ValueError:
+        raise LiveError(f"--live {text!r}: give HOST:PORT, e.g. {DEFAULT_ADDRESS}") from None
+    if not 0 <= p <= 65535:
+        raise LiveError(f"--live {text!r}: the port must be 0-65535 (0: any free port)")
+    return host, p
+
+
+def color_msg(r: float, g: float, b: float, a: float = 1.0):
+    from foxglove.messages import Color
+
+    return Color(r=r, g=g, b=b, a=a)
+
+
+def pose_msg(pos=(0.0, 0.0, 0.0), quat_xyzw=(0.0, 0.0, 0.0, 1.0)):
+    from foxglove.messages import Pose, Quaternion, Vector3
+
+    x, y, z, w = (float(v) for v in quat_xyzw)
+    return Pose(position=Vector3(x=float(pos[0]), y=float(pos[1]), z=float(pos[2])), orientation=Quaternion(x=x, y=y, z=z, w=w))
+
+
+def uncertainty_colour(sigma: float, limit: float):
+    """Blue where the GP is certain, red at the preflight's limit and beyond."""
+    s = min(max(sigma / limit, 0.0), 1.0) if limit > 0 else 0.0
+    return color_msg(s, 0.2, 1.0 - s)
+
+
+def draw_outline(img: np.ndarray, corners_px: np.ndarray, value: int = 255) -> None:
+    """Draw a closed polygon (N x 2 pixel corners) into a mono image, in place."""
+    h, w = img.shape
+    n = len(corners_px)
+    for i in range(n):
+        a, b = corners_px[i], corners_px[(i + 1) % n]
+        steps = int(max(abs(b[0] - a[0]), abs(b[1] - a[1]))) + 1
+        for t in np.linspace(0.0, 1.0, min(steps, 4000)):
+            x, y = int(round(a[0] + (b[0] - a[0]) * t)), int(round(a[1] + (b[1] - a[1]) * t))
+            if 0 <= x < w and 0 <= y < h:
+                img[max(0, y - 1) : y + 2, max(0, x - 1) : x + 2] = value
+
+
+class LiveView:
+    """The Foxglove server and its publisher thread. `close()` stops both."""
+
+    def __init__(self, address: str = DEFAULT_ADDRESS, name: str = "hybridctl") -> None:
+        try:
+            import foxglove
+            from mcap_ros2._dynamic import serialize_dynamic  # mcap_ros2's own CDR encoder
+        except ImportError as e:
+            raise LiveError(f"--live needs the foxglove-sdk package: pip install 'hybridctl[live]' ({e})") from None
+        host, port = parse_address(address)
+        self._fox = foxglove
+        self._ctx = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name=name, host=host, port=port, context=self._ctx)
+        except Exception as e:  # the SDK raises its own error type for a taken port
+            raise LiveError(
+                f"--live {address}: cannot serve there ({e}); give another port, e.g. --live 127.0.0.1:8766"
+            ) from None
+        self.host, self.port = host, int(self.server.port)
+        self._encoders = {s: serialize_dynamic(s, text)[s] for s, text in MSGDEFS.items()}
+        self._channels: dict[str, Any] = {}
+        self._q: collections.deque = collections.deque(maxlen=QUEUE)
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.dropped = 0
+        self.published = 0
+        # the scene's state, kept by the publisher thread from what it publishes
+        self._path: collections.deque = collections.deque(maxlen=PATH_POINTS)
+        self._tags: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+        self.tag_sizes: dict[int, float] = {}
+        self._plan: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._scene_dirty = True
+        self._t_scene = 0.0
+        self._t_image = 0.0
+        self.table_z = 0.0
+        self.world: Callable[[], list] | None = None  # the physics rig's arm and objects: entities
+        self._scene_ch = foxglove.channels.SceneUpdateChannel("/scene", context=self._ctx)
+        self._image_ch = foxglove.channels.RawImageChannel("/camera/image", context=self._ctx)
+        self._image: tuple[int, Any, np.ndarray | None, list, Any, np.ndarray] | None = None
+        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    # ---- what the rig hands over (any thread; never blocks) ----------------------------------
+
+    def offer(self, topic: str, schema: str, msg: dict, t_ns: int) -> None:
+        if len(self._q) == self._q.maxlen:
+            self.dropped += 1
+        self._q.append((topic, schema, msg, int(t_ns)))
+        self._wake.set()
+
+    def offer_frame(
+        self, t_ns: int, frame: Any, base_T_ee: np.ndarray | None, found: list, intr: Any, ee_T_cam: np.ndarray
+    ) -> None:
+        """A camera frame and what was detected in it; drawn and sent at IMAGE_HZ at most."""
+        self._image = (int(t_ns), frame, base_T_ee, list(found), intr, ee_T_cam)
+        self._wake.set()
+
+    def set_plan(self, pos: np.ndarray, sigma: np.ndarray, limit: float) -> None:
+        """The transported plan (N x 3) and the GP's standard deviation along it (N)."""
+        sig = np.asarray(sigma, dtype=float)
+        if sig.ndim == 2:  # one per axis: the length of the deviation
+            sig = np.linalg.norm(sig, axis=1)
+        self._plan = (np.asarray(pos, dtype=float)[:, :3], sig, float(limit))
+        self._scene_dirty = True
+        self._wake.set()
+
+    # ---- the publisher thread ------------------------------------------------------------------
+
+    def _channel(self, topic: str, schema: str):
+        ch = self._channels.get(topic)
+        if ch is None:
+            fox = self._fox
+            ch = fox.Channel(
+                topic,
+                schema=fox.Schema(name=schema, encoding="ros2msg", data=MSGDEFS[schema].encode()),
+                message_encoding="cdr",
+                context=self._ctx,
+            )
+            self._channels[topic] = ch
+        return ch
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(1.0 / SCENE_HZ)
+            self._wake.clear()
+            while self._q:
+                topic, schema, msg, t_ns = self._q.popleft()
+                try:
+                    self._channel(topic, schema).log(self._encoders[schema](msg), log_time=t_ns)
+                    self.published += 1
+                except Exception:  # a message the encoder refuses is dropped, never the thread
+                    self.dropped += 1
+                    continue
+                self._note(topic, msg)
+            now = time.monotonic()
+            if now - self._t_scene >= 1.0 / SCENE_HZ:
+                self._t_scene = now
+                self._publish_scene()
+            if self._image is not None and now - self._t_image >= 1.0 / IMAGE_HZ:
+                self._t_image = now
+                img, self._image = self._image, None
+                try:
+                    self._publish_image(*img)
+                except Exception:
+                    self.dropped += 1
+
+    def _note(self, topic: str, msg: dict) -> None:
+        if topic == "/tool/pose":
+            p = msg["pose"]["position"]
+            self._path.append((p["x"], p["y"], p["z"]))
+        elif topic.startswith("/keypoints/tag_"):
+            p, q = msg["pose"]["position"], msg["pose"]["orientation"]
+            tid = int(topic.rsplit("_", 1)[1])
+            self._tags[tid] = (
+                np.array([p["x"], p["y"], p["z"]]),
+                np.array([q["x"], q["y"], q["z"], q["w"]]),
+                self.tag_sizes.get(tid, 0.03),
+            )
+
+    def _publish_scene(self) -> None:
+        from foxglove.messages import (
+            CubePrimitive,
+            LinePrimitive,
+            LinePrimitiveLineType,
+            Point3,
+            SceneEntity,
+            SceneUpdate,
+            Vector3,
+        )
+
+        ents = [
+            SceneEntity(
+                id="table",
+                frame_id="panda_link0",
+                cubes=[
+                    CubePrimitive(
+                        pose=pose_msg((0.5, 0.0, self.table_z - 0.01)),
+                        size=Vector3(x=1.0, y=1.2, z=0.02),
+                        color=color_msg(0.55, 0.45, 0.35, 0.6),
+                    )
+                ],
+            )
+        ]
+        for tid, (p, q, size) in self._tags.items():
+            R = quat_to_matrix(q)
+            h = size / 2
+            corners = [p + R @ np.array([sx * h, sy * h, 0.0]) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+            ents.append(
+                SceneEntity(
+                    id=f"tag_{tid}",
+                    frame_id="panda_link0",
+                    lines=[
+                        LinePrimitive(
+                            type=LinePrimitiveLineType.LineLoop,
+                            pose=pose_msg(),
+                            thickness=0.004,
+                            points=[Point3(x=float(c[0]), y=float(c[1]), z=float(c[2])) for c in corners],
+                            color=color_msg(0.1, 0.9, 0.2),
+                        )
+                    ],
+                )
+            )
+        if len(self._path) >= 2:
+            ents.append(
+                SceneEntity(
+                    id="tool_path",
+                    frame_id="panda_link0",
+                    lines=[
+                        LinePrimitive(
+                            type=LinePrimitiveLineType.LineStrip,
+                            pose=pose_msg(),
+                            thickness=0.003,
+                            points=[Point3(x=x, y=y, z=z) for x, y, z in self._path],
+                            color=color_msg(1.0, 0.8, 0.1),
+                        )
+                    ],
+                )
+            )
+        if self._plan is not None:
+            pos, sigma, limit = self._plan
+            ents.append(
+                SceneEntity(
+                    id="plan",
+                    frame_id="panda_link0",
+                    lines=[
+                        LinePrimitive(
+                            type=LinePrimitiveLineType.LineStrip,
+                            pose=pose_msg(),
+                            thickness=0.004,
+                            points=[Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in pos],
+                            colors=[uncertainty_colour(float(s), limit) for s in sigma],
+                        )
+                    ],
+                )
+            )
+        if self.world is not None:
+            try:
+                ents += self.world()
+            except Exception:
+                self.dropped += 1
+        self._scene_ch.log(SceneUpdate(entities=ents))
+
+    def _publish_image(self, t_ns: int, frame: Any, base_T_ee, found: list, intr, ee_T_cam: np.ndarray) -> None:
+        from foxglove.messages import RawImage, Timestamp
+
+        img = np.array(frame.image(), dtype=np.uint8, copy=True)
+        if img.ndim == 3:
+            img = img.mean(axis=2).astype(np.uint8)
+        if base_T_ee is not None:
+            cam_T_base = np.linalg.inv(base_T_ee @ ee_T_cam)
+            K = intr.K
+            for tag_id, position, quat in found:
+                size = self.tag_sizes.get(int(tag_id), 0.03)
+                R = quat_to_matrix(np.asarray(quat if quat is not None else (0, 0, 0, 1), dtype=float))
+                h = size / 2
+                pts = np.array(
+                    [position + R @ np.array([sx * h, sy * h, 0.0]) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+                )
+                c = pts @ cam_T_base[:3, :3].T + cam_T_base[:3, 3]
+                if np.all(c[:, 2] > 1e-3):
+                    uv = c[:, :2] / c[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+                    draw_outline(img, uv)
+        sec = t_ns // 1_000_000_000
+        self._image_ch.log(
+            RawImage(
+                timestamp=Timestamp(int(sec), int(t_ns - sec * 1_000_000_000)),
+                frame_id="camera",
+                width=int(img.shape[1]),
+                height=int(img.shape[0]),
+                encoding="mono8",
+                step=int(img.shape[1]),
+                data=img.tobytes(),
+            ),
+            log_time=t_ns,
+        )
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=2)
+        try:
+            self.server.stop()
+        except Exception:
+            pass
+
+
+# foxglove-sdk 0.30 speaks the Foxglove WebSocket protocol under the subprotocol
+# foxglove.sdk.v1 (earlier SDKs and servers: foxglove.websocket.v1); offered both, it picks
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+class Subscriber:
+    """A Foxglove WebSocket client (the websockets package): connects, subscribes to every
+    channel as it is advertised, and keeps what arrives, per topic (arrival monotonic time,
+    log time ns, payload). `slow` never reads after subscribing: a stalled client. For the
+    tests and tools/bench_rig.py; Foxglove itself is the client a user opens."""
+
+    def __init__(self, url: str, slow: bool = False) -> None:
+        import warnings
+
+        from websockets.sync.client import connect
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self.ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10, max_size=None)  # type: ignore[arg-type]
+        self.slow = slow
+        self.channels: dict[int, dict] = {}
+        self.subs: dict[int, int] = {}  # subscription id -> channel id
+        self.got: dict[str, list[tuple[float, int, bytes]]] = {}
+        self.info: dict = {}
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, name="live-subscriber", daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        import json
+        import struct
+
+        try:
+            while not self._stop.is_set():
+                try:
+                    m = self.ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(m, str):
+                    op = json.loads(m)
+                    if op["op"] == "serverInfo":
+                        self.info = op
+                    elif op["op"] == "advertise":
+                        subs = []
+                        for ch in op["channels"]:
+                            self.channels[ch["id"]] = ch
+                            sid = len(self.subs) + 1
+                            self.subs[sid] = ch["id"]
+                            subs.append({"id": sid, "channelId": ch["id"]})
+                        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        if self.slow:
+                            self._stop.wait()  # subscribed, and then never reads again
+                elif m[0] == 1:  # message data: opcode, subscription id u32, log time u64, payload
+                    sid, t_ns = struct.unpack_from("<IQ", m, 1)
+                    topic = self.channels[self.subs[sid]]["topic"]
+                    self.got.setdefault(topic, []).append((time.monotonic(), t_ns, bytes(m[13:])))
+        except Exception:  # the connection closed: what arrived stays
+            pass
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self.ws.close()
+        except Exception:
+            pass
+        self._t.join(timeout=5)

@@ -1,0 +1,147 @@
+"""The live view (issue 17) with a real client: a WebSocket client (the websockets package)
+speaking the Foxglove WebSocket protocol subscribes to a live `demo` and decodes what
+arrives."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("foxglove")
+pytest.importorskip("websockets")
+
+from mcap_ros2._dynamic import generate_dynamic  # noqa: E402
+
+from hybridctl.demo import demo  # noqa: E402
+from hybridctl.live import LiveError, LiveView, Subscriber, draw_outline, parse_address  # noqa: E402
+from hybridctl.recording import MSGDEFS  # noqa: E402
+from hybridctl.task import load  # noqa: E402
+
+# foxglove-sdk 0.30 speaks the Foxglove WebSocket protocol under the subprotocol
+# foxglove.sdk.v1 (earlier SDKs and servers: foxglove.websocket.v1); offered both, it picks
+pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used:DeprecationWarning")
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+def test_addresses_are_checked():
+    assert parse_address("127.0.0.1:8765") == ("127.0.0.1", 8765)
+    assert parse_address(":0") == ("127.0.0.1", 0)
+    with pytest.raises(LiveError, match="HOST:PORT"):
+        parse_address("localhost:http")
+    with pytest.raises(LiveError, match="0-65535"):
+        parse_address("127.0.0.1:70000")
+
+
+def test_a_taken_port_is_refused_with_the_fix():
+    a = LiveView("127.0.0.1:0")
+    try:
+        with pytest.raises(LiveError, match="another port"):
+            LiveView(f"127.0.0.1:{a.port}")
+    finally:
+        a.close()
+
+
+def test_outlines_are_drawn_into_the_image():
+    img = np.zeros((40, 40), dtype=np.uint8)
+    draw_outline(img, np.array([[10, 10], [30, 10], [30, 30], [10, 30]], dtype=float))
+    assert img[10, 20] == 255 and img[20, 30] == 255 and img[20, 20] == 0
+
+
+def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothing(tmp_path):
+    """A demo on the physics rig (teach and one run of the stacking skill) served live: a
+    client subscribed to every channel gets the recording's topics at their rates,
+    decodable as the advertised ROS 2 types, the 3-D scene with the soft arm and the cups,
+    and the camera image; a second client that subscribes and never reads again does not
+    stop the demo. And the run's row carries the physics' judgement (issue 15, item 6): its
+    outcome and reason, a success only if the judge says so."""
+    views: list[LiveView] = []
+    clients: list[Subscriber] = []
+
+    class Open:
+        def __init__(self, rig) -> None:
+            self.rig = rig
+
+        def __enter__(self):
+            v = LiveView("127.0.0.1:0")
+            v.tag_sizes = dict(self.rig.task.sizes)
+            v.world = self.rig.live_scene()
+            self.rig.live = v
+            views.append(v)
+            clients.append(Subscriber(v.url))
+            clients.append(Subscriber(v.url, slow=True))
+            return v
+
+        def __exit__(self, *exc) -> None:
+            self.rig.live = None
+
+    try:
+        ok, rows = demo(load("stack"), str(tmp_path), runs=1, seed=3, echo=lambda *_: None, plots=False, physics=True, live=Open)
+    finally:
+        for c in clients:
+            c.close()
+        for v in views:
+            v.close()
+    assert len(rows) == 1 and rows[0].index == 1 and not rows[0].note, rows  # the run went through
+    row = rows[0]
+    assert row.outcome.startswith(("success", "failure")) and "cup" in row.outcome, row.outcome
+    assert ok == row.ok and (row.ok is False or row.outcome.startswith("success"))
+    assert json.loads((tmp_path / "stack-results.json").read_text())[0]["outcome"] == row.outcome
+
+    fast = clients[0]
+    assert fast.info.get("name") == "hybridctl"
+    topics = {ch["topic"]: ch for ch in fast.channels.values()}
+    for t in ("/tool/pose", "/tendon/state", "/tendon/reference", "/buttons", "/events", "/scene", "/camera/image"):
+        assert t in topics, sorted(topics)
+    assert any(t.startswith("/keypoints/tag_") for t in topics)
+    # the same ROS 2 types and definitions as the recording, and every payload decodes
+    for topic, ch in topics.items():
+        if ch["schemaName"] in MSGDEFS:
+            assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg" and ch["schema"] == MSGDEFS[ch["schemaName"]]
+            dec = generate_dynamic(ch["schemaName"], ch["schema"])[ch["schemaName"]]
+            for _t, _ns, payload in fast.got.get(topic, []):
+                dec(payload)
+    poses = fast.got["/tool/pose"]
+    msg = generate_dynamic("geometry_msgs/msg/PoseStamped", MSGDEFS["geometry_msgs/msg/PoseStamped"])[
+        "geometry_msgs/msg/PoseStamped"
+    ](poses[-1][2])
+    assert msg.header.frame_id == "panda_link0" and 0.0 < msg.pose.position.z < 1.0
+    # the rates: 50 Hz poses (their own stamps), the scene at up to 10 Hz, images at up to 2 Hz
+    stamps = np.array([ns for _t, ns, _p in poses]) / 1e9
+    assert len(stamps) > 1000  # teach (15 s) and the run (15 s) at 50 Hz
+    assert 0.018 <= float(np.median(np.diff(stamps))) <= 0.022
+    scenes = fast.got["/scene"]
+    arrivals = [t for t, _ns, _p in scenes]
+    assert len(arrivals) >= 10 and len(arrivals) / (arrivals[-1] - arrivals[0]) <= 11
+    assert topics["/scene"]["schemaName"] == "foxglove.SceneUpdate"
+    last = scenes[-1][2]
+    for entity in (b"table", b"tool_path", b"plan", b"soft_arm", b"large_cup", b"small_cup", b"tag_13"):
+        assert entity in last, entity  # the entities' ids, as the protobuf carries them
+    imgs = [t for t, _ns, _p in fast.got["/camera/image"]]
+    assert len(imgs) >= 2 and len(imgs) / max(imgs[-1] - imgs[0], 1e-3) <= 2.5
+    # nothing was lost between the rig and a client that reads
+    assert views[0].dropped == 0, views[0].dropped
+
+
+def test_the_layout_shows_the_topics_the_live_view_serves():
+    """tools/hybridctl.foxglove-layout.json opens the 3-D scene, the camera, the tendons,
+    the buttons and the events: every topic it names is one the live view serves."""
+    import os
+    import re
+
+    from hybridctl.live import LIVE_TOPICS
+
+    path = os.path.join(os.path.dirname(__file__), "..", "..", "tools", "hybridctl.foxglove-layout.json")
+    layout = json.load(open(path))
+    panels = set(layout["configById"])
+    assert {"3D!hybridctl", "Image!camera", "Plot!tendons", "Plot!buttons", "RawMessages!events"} <= panels
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert set(leaves(layout["layout"])) == panels  # every panel is placed, none twice
+    named = set(re.findall(r'"(/[a-z_/0-9]+)', json.dumps(layout["configById"])))
+    served = set(LIVE_TOPICS)
+    assert named and {t.split(".")[0] for t in named} <= served, named - served
