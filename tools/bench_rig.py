@@ -28,10 +28,12 @@ received, measured on the same samples.
 """
 
 import argparse
+import multiprocessing
 import os
 import subprocess
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -48,6 +50,16 @@ from hybridctl.sim.physics_rig import PhysicsRig  # noqa: E402
 from hybridctl.sim.rig import SimRig  # noqa: E402
 from hybridctl.sim.scene import demo_scene, random_scene  # noqa: E402
 from hybridctl.teach import teach  # noqa: E402
+
+
+def _clients(url, out, stop):
+    """In a process of its own, as Foxglove would be: a reading and a stalled client; at
+    the end the messages each got, per topic."""
+    fast, slow = Subscriber(url), Subscriber(url, slow=True)
+    stop.wait()
+    fast.close()
+    slow.close()
+    out.put(({t: len(v) for t, v in fast.got.items()}, sum(len(v) for v in slow.got.values())))
 
 
 def pct(a):
@@ -85,7 +97,11 @@ def bench(load, physics=False, live=False):
         if physics:
             view.world = rig_.live_scene()
         rig_.live = view
-        clients = [Subscriber(view.url), Subscriber(view.url, slow=True)]
+        ctx = multiprocessing.get_context("spawn")
+        got_q, stop = ctx.Queue(), ctx.Event()
+        clients = [ctx.Process(target=_clients, args=(view.url, got_q, stop), daemon=True)]
+        clients[0].start()
+        time.sleep(2.0)  # connected before the teach begins
     with tempfile.TemporaryDirectory() as d, rig_ as rig:
         dem = rig.demonstrator()
         tr = teach(rig, os.path.join(d, "demo.mcap"), dem)
@@ -103,8 +119,9 @@ def bench(load, physics=False, live=False):
         rig.board.on_state.remove(states.append)
         zero = rig.emulator.board_zero_us
     if view is not None:
-        for c in clients:
-            c.close()
+        stop.set()
+        got, got_slow = got_q.get(timeout=30)
+        clients[0].join(timeout=10)
         view.close()
     skew, naive = [], []
     for s in states:
@@ -121,15 +138,14 @@ def bench(load, physics=False, live=False):
         )
     )
     if view is not None:
-        got = clients[0].got
         print(
             "  live view: %d messages published, %d dropped; the reading client got %d (%s), the stalled one %d"
             % (
                 view.published,
                 view.dropped,
-                sum(len(v) for v in got.values()),
-                ", ".join("%s %d" % (t, len(v)) for t, v in sorted(got.items()) if not t.startswith("/keypoints")),
-                sum(len(v) for v in clients[1].got.values()),
+                sum(got.values()),
+                ", ".join("%s %d" % (t, n) for t, n in sorted(got.items()) if not t.startswith("/keypoints")),
+                got_slow,
             )
         )
     if physics:

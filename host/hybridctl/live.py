@@ -4,7 +4,7 @@
 optional extra `hybridctl[live]`), on 127.0.0.1:8765 unless told otherwise:
 - every topic of the MCAP recording (recording.py), with the same ROS 2 message types and
   CDR payloads: the recorder hands each message to `offer` as it writes it;
-- `/scene` (foxglove.SceneUpdate, up to 10 Hz): the table, the tags as framed squares at
+- `/scene` (foxglove.SceneUpdate, 4 Hz): the table, the tags as framed squares at
   their detected poses, the tool's path so far, the transported plan with the GP's
   uncertainty as colour (blue certain, red at the preflight's limit), and on the physics rig
   the soft arm's segments and the objects where the physics has them;
@@ -33,11 +33,25 @@ from .recording import MSGDEFS
 DEFAULT_ADDRESS = "127.0.0.1:8765"
 # what the live view serves: the recording's topics (keypoints as /keypoints/tag_<id>), the
 # 3-D scene and the camera image; tools/hybridctl.foxglove-layout.json shows them
-LIVE_TOPICS = ("/tool/pose", "/tendon/state", "/tendon/reference", "/buttons", "/events", "/scene", "/camera/image")
-SCENE_HZ = 10.0
+LIVE_TOPICS = (
+    "/tool/pose",
+    "/tool/target",
+    "/tendon/state",
+    "/tendon/reference",
+    "/buttons",
+    "/events",
+    "/scene",
+    "/camera/image",
+)
+SCENE_HZ = 4.0
 IMAGE_HZ = 2.0
 QUEUE = 4000  # messages waiting at most (80 s of one 50 Hz topic): beyond, the oldest go
-PATH_POINTS = 3000  # the tool path's last points in the scene (60 s at 50 Hz)
+PATH_EVERY = 5  # every 5th pose (10 Hz) in the scene's tool path
+PATH_POINTS = 600  # its last points (60 s)
+# The publisher shares the interpreter with the 50 Hz loops: every stretch of Python it runs
+# can delay a loop's step by the interpreter's switch interval. So it builds little: the
+# scene's parts are made when they change (the table, a tag, the plan; the path's points one
+# by one) and each scene message reuses them.
 
 
 class LiveError(RuntimeError):
@@ -116,11 +130,13 @@ class LiveView:
         self.dropped = 0
         self.published = 0
         # the scene's state, kept by the publisher thread from what it publishes
-        self._path: collections.deque = collections.deque(maxlen=PATH_POINTS)
+        self._path: collections.deque = collections.deque(maxlen=PATH_POINTS)  # foxglove Point3s
+        self._n_poses = 0
+        self._static: dict[str, Any] = {}  # the scene's entities that change seldom, made when they do
+        self._path_entity: Any = None
         self._tags: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
         self.tag_sizes: dict[int, float] = {}
         self._plan: tuple[np.ndarray, np.ndarray, float] | None = None
-        self._scene_dirty = True
         self._t_scene = 0.0
         self._t_image = 0.0
         self.table_z = 0.0
@@ -156,7 +172,7 @@ class LiveView:
         if sig.ndim == 2:  # one per axis: the length of the deviation
             sig = np.linalg.norm(sig, axis=1)
         self._plan = (np.asarray(pos, dtype=float)[:, :3], sig, float(limit))
-        self._scene_dirty = True
+        self._static.pop("plan", None)
         self._wake.set()
 
     # ---- the publisher thread ------------------------------------------------------------------
@@ -201,16 +217,21 @@ class LiveView:
 
     def _note(self, topic: str, msg: dict) -> None:
         if topic == "/tool/pose":
-            p = msg["pose"]["position"]
-            self._path.append((p["x"], p["y"], p["z"]))
+            self._n_poses += 1
+            if self._n_poses % PATH_EVERY == 0:
+                from foxglove.messages import Point3
+
+                p = msg["pose"]["position"]
+                self._path.append(Point3(x=p["x"], y=p["y"], z=p["z"]))
+                self._path_entity = None
         elif topic.startswith("/keypoints/tag_"):
             p, q = msg["pose"]["position"], msg["pose"]["orientation"]
             tid = int(topic.rsplit("_", 1)[1])
-            self._tags[tid] = (
-                np.array([p["x"], p["y"], p["z"]]),
-                np.array([q["x"], q["y"], q["z"], q["w"]]),
-                self.tag_sizes.get(tid, 0.03),
-            )
+            pos = np.array([p["x"], p["y"], p["z"]])
+            old = self._tags.get(tid)
+            if old is None or np.linalg.norm(old[0] - pos) > 0.002:  # moved: made anew
+                self._tags[tid] = (pos, np.array([q["x"], q["y"], q["z"], q["w"]]), self.tag_sizes.get(tid, 0.03))
+                self._static.pop(f"tag_{tid}", None)
 
     def _publish_scene(self) -> None:
         from foxglove.messages import (
@@ -223,8 +244,9 @@ class LiveView:
             Vector3,
         )
 
-        ents = [
-            SceneEntity(
+        st = self._static
+        if "table" not in st:
+            st["table"] = SceneEntity(
                 id="table",
                 frame_id="panda_link0",
                 cubes=[
@@ -235,29 +257,45 @@ class LiveView:
                     )
                 ],
             )
-        ]
         for tid, (p, q, size) in self._tags.items():
+            if f"tag_{tid}" in st:
+                continue
             R = quat_to_matrix(q)
             h = size / 2
             corners = [p + R @ np.array([sx * h, sy * h, 0.0]) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
-            ents.append(
-                SceneEntity(
-                    id=f"tag_{tid}",
-                    frame_id="panda_link0",
-                    lines=[
-                        LinePrimitive(
-                            type=LinePrimitiveLineType.LineLoop,
-                            pose=pose_msg(),
-                            thickness=0.004,
-                            points=[Point3(x=float(c[0]), y=float(c[1]), z=float(c[2])) for c in corners],
-                            color=color_msg(0.1, 0.9, 0.2),
-                        )
-                    ],
-                )
+            st[f"tag_{tid}"] = SceneEntity(
+                id=f"tag_{tid}",
+                frame_id="panda_link0",
+                lines=[
+                    LinePrimitive(
+                        type=LinePrimitiveLineType.LineLoop,
+                        pose=pose_msg(),
+                        thickness=0.004,
+                        points=[Point3(x=float(c[0]), y=float(c[1]), z=float(c[2])) for c in corners],
+                        color=color_msg(0.1, 0.9, 0.2),
+                    )
+                ],
             )
+        if self._plan is not None and "plan" not in st:
+            pos, sigma, limit = self._plan
+            step = max(1, len(pos) // 600)  # at most 600 points
+            st["plan"] = SceneEntity(
+                id="plan",
+                frame_id="panda_link0",
+                lines=[
+                    LinePrimitive(
+                        type=LinePrimitiveLineType.LineStrip,
+                        pose=pose_msg(),
+                        thickness=0.004,
+                        points=[Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in pos[::step]],
+                        colors=[uncertainty_colour(float(v), limit) for v in sigma[::step]],
+                    )
+                ],
+            )
+        ents = list(st.values())
         if len(self._path) >= 2:
-            ents.append(
-                SceneEntity(
+            if self._path_entity is None:
+                self._path_entity = SceneEntity(
                     id="tool_path",
                     frame_id="panda_link0",
                     lines=[
@@ -265,29 +303,12 @@ class LiveView:
                             type=LinePrimitiveLineType.LineStrip,
                             pose=pose_msg(),
                             thickness=0.003,
-                            points=[Point3(x=x, y=y, z=z) for x, y, z in self._path],
+                            points=list(self._path),
                             color=color_msg(1.0, 0.8, 0.1),
                         )
                     ],
                 )
-            )
-        if self._plan is not None:
-            pos, sigma, limit = self._plan
-            ents.append(
-                SceneEntity(
-                    id="plan",
-                    frame_id="panda_link0",
-                    lines=[
-                        LinePrimitive(
-                            type=LinePrimitiveLineType.LineStrip,
-                            pose=pose_msg(),
-                            thickness=0.004,
-                            points=[Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in pos],
-                            colors=[uncertainty_colour(float(s), limit) for s in sigma],
-                        )
-                    ],
-                )
-            )
+            ents.append(self._path_entity)
         if self.world is not None:
             try:
                 ents += self.world()
@@ -357,7 +378,7 @@ class Subscriber:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
-            self.ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10, max_size=None)  # type: ignore[arg-type]
+            self.ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10, max_size=None, ping_interval=None)  # type: ignore[arg-type]
         self.slow = slow
         self.channels: dict[int, dict] = {}
         self.subs: dict[int, int] = {}  # subscription id -> channel id
