@@ -153,10 +153,12 @@ class LiveView:
 
     # ---- what the rig hands over (any thread; never blocks) ----------------------------------
 
-    def offer(self, topic: str, schema: str, msg: dict, t_ns: int) -> None:
+    def offer(self, topic: str, schema: str, msg: dict, t_ns: int, data: bytes | None = None) -> None:
+        """A message of the recording's (its CDR payload `data` if the recorder encoded it
+        already; else it is encoded here, in the publisher's thread)."""
         if len(self._q) == self._q.maxlen:
             self.dropped += 1
-        self._q.append((topic, schema, msg, int(t_ns)))
+        self._q.append((topic, schema, msg, int(t_ns), data))
         self._wake.set()
 
     def offer_frame(
@@ -195,9 +197,9 @@ class LiveView:
             self._wake.wait(1.0 / SCENE_HZ)
             self._wake.clear()
             while self._q:
-                topic, schema, msg, t_ns = self._q.popleft()
+                topic, schema, msg, t_ns, data = self._q.popleft()
                 try:
-                    self._channel(topic, schema).log(self._encoders[schema](msg), log_time=t_ns)
+                    self._channel(topic, schema).log(data if data is not None else self._encoders[schema](msg), log_time=t_ns)
                     self.published += 1
                 except Exception:  # a message the encoder refuses is dropped, never the thread
                     self.dropped += 1

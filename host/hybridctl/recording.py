@@ -66,6 +66,13 @@ class RecordingError(RuntimeError):
     """A recording could not be written or read."""
 
 
+def _encoders() -> dict:
+    """The CDR encoder of each message type (mcap_ros2's, as its Writer uses)."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    return {name: serialize_dynamic(name, text)[name] for name, text in MSGDEFS.items()}
+
+
 def _stamp(t_ns: int) -> dict:
     return {"sec": int(t_ns // 1_000_000_000), "nanosec": int(t_ns % 1_000_000_000)}
 
@@ -89,6 +96,9 @@ class Recorder:
         # zstd where available: chunks are small, flushed twice a second
         self._w = Writer(self._f, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
         self._schemas = {name: self._w.register_msgdef(name, text) for name, text in MSGDEFS.items()}
+        # each message is encoded once, here, for the file and for the live view alike
+        self._encoders = _encoders()
+        self._channels: dict[str, int] = {}
         self._flush_interval = flush_interval_s
         self._last_flush = time.monotonic()
         self._lock = threading.RLock()  # poses, board states and detections come from different threads
@@ -119,10 +129,17 @@ class Recorder:
         with self._lock:
             if self.closed:
                 raise RecordingError(f"{self.path} is closed")
-            self._w.write_message(topic, self._schemas[schema], msg, log_time=int(t_ns), publish_time=int(t_ns))
+            data = self._encoders[schema](msg)
+            ch = self._channels.get(topic)
+            if ch is None:
+                # what mcap_ros2's Writer.write_message does, without encoding a second time
+                ch = self._channels[topic] = self._w._writer.register_channel(
+                    topic=topic, message_encoding="cdr", schema_id=self._schemas[schema].id
+                )
+            self._w._writer.add_message(channel_id=ch, log_time=int(t_ns), publish_time=int(t_ns), sequence=0, data=data)
             self.counts[topic] = self.counts.get(topic, 0) + 1
         if self.live is not None:
-            self.live.offer(topic, schema, msg, t_ns)
+            self.live.offer(topic, schema, msg, t_ns, data)
 
     def flush(self) -> None:
         """Finish the chunk in progress and push it to disk."""
@@ -202,10 +219,11 @@ class LiveOnly(Recorder):
         self.closed = False
         self.counts = {}
         self._lock = threading.RLock()
+        self._encoders = _encoders()
 
     def _write(self, topic: str, schema: str, msg: dict, t_ns: int) -> None:
         self.counts[topic] = self.counts.get(topic, 0) + 1
-        self.live.offer(topic, schema, msg, t_ns)
+        self.live.offer(topic, schema, msg, t_ns, self._encoders[schema](msg))
 
     def flush(self) -> None:
         pass
