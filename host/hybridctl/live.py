@@ -11,9 +11,11 @@ optional extra `hybridctl[live]`), on 127.0.0.1:8765 unless told otherwise:
 - `/camera/image` (foxglove.RawImage, mono8, up to 2 Hz): the camera's frame with the
   detected tags' outlines drawn on it.
 
-Nothing of it runs on the 50 Hz loops' threads: `offer` appends to a bounded queue (the
-oldest message is dropped when a publisher falls behind), and a thread of its own at
-normal priority serialises and publishes. A client that connects late, stalls or goes
+Nothing of it runs on the 50 Hz loops' threads, nor in their process: `offer` puts the
+message (encoded already by the recorder) on a bounded queue to the live view's own
+process, which serves, builds the scene and draws the image; when the queue is full a
+message is dropped and counted. (A publisher thread in the rig's process, sharing its
+interpreter, cost the loops 1-3 ms of p99 jitter.) A client that connects late, stalls or goes
 away changes nothing for the rig; a client that connects late sees the scene from then on.
 """
 
@@ -46,6 +48,7 @@ LIVE_TOPICS = (
 SCENE_HZ = 4.0
 IMAGE_HZ = 2.0
 QUEUE = 4000  # messages waiting at most (80 s of one 50 Hz topic): beyond, the oldest go
+DRAIN_S = 0.02  # the live view's process publishes what waits at least this often
 PATH_EVERY = 5  # every 5th pose (10 Hz) in the scene's tool path
 PATH_POINTS = 600  # its last points (60 s)
 # The publisher shares the interpreter with the 50 Hz loops: every stretch of Python it runs
@@ -103,8 +106,8 @@ def draw_outline(img: np.ndarray, corners_px: np.ndarray, value: int = 255) -> N
                 img[max(0, y - 1) : y + 2, max(0, x - 1) : x + 2] = value
 
 
-class LiveView:
-    """The Foxglove server and its publisher thread. `close()` stops both."""
+class _Publisher:
+    """The Foxglove server and what it publishes, in the live view's own process (`_serve`)."""
 
     def __init__(self, address: str = DEFAULT_ADDRESS, name: str = "hybridctl") -> None:
         try:
@@ -125,8 +128,6 @@ class LiveView:
         self._encoders = {s: serialize_dynamic(s, text)[s] for s, text in MSGDEFS.items()}
         self._channels: dict[str, Any] = {}
         self._q: collections.deque = collections.deque(maxlen=QUEUE)
-        self._wake = threading.Event()
-        self._stop = threading.Event()
         self.dropped = 0
         self.published = 0
         # the scene's state, kept by the publisher thread from what it publishes
@@ -140,33 +141,10 @@ class LiveView:
         self._t_scene = 0.0
         self._t_image = 0.0
         self.table_z = 0.0
-        self.world: Callable[[], list] | None = None  # the physics rig's arm and objects: entities
+        self.world: list = []  # the physics rig's arm and objects, as plain data (sim/physics_rig.py)
         self._scene_ch = foxglove.channels.SceneUpdateChannel("/scene", context=self._ctx)
         self._image_ch = foxglove.channels.RawImageChannel("/camera/image", context=self._ctx)
         self._image: tuple[int, Any, np.ndarray | None, list, Any, np.ndarray] | None = None
-        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
-        self._thread.start()
-
-    @property
-    def url(self) -> str:
-        return f"ws://{self.host}:{self.port}"
-
-    # ---- what the rig hands over (any thread; never blocks) ----------------------------------
-
-    def offer(self, topic: str, schema: str, msg: dict, t_ns: int, data: bytes | None = None) -> None:
-        """A message of the recording's (its CDR payload `data` if the recorder encoded it
-        already; else it is encoded here, in the publisher's thread)."""
-        if len(self._q) == self._q.maxlen:
-            self.dropped += 1
-        self._q.append((topic, schema, msg, int(t_ns), data))
-        self._wake.set()
-
-    def offer_frame(
-        self, t_ns: int, frame: Any, base_T_ee: np.ndarray | None, found: list, intr: Any, ee_T_cam: np.ndarray
-    ) -> None:
-        """A camera frame and what was detected in it; drawn and sent at IMAGE_HZ at most."""
-        self._image = (int(t_ns), frame, base_T_ee, list(found), intr, ee_T_cam)
-        self._wake.set()
 
     def set_plan(self, pos: np.ndarray, sigma: np.ndarray, limit: float) -> None:
         """The transported plan (N x 3) and the GP's standard deviation along it (N)."""
@@ -175,7 +153,6 @@ class LiveView:
             sig = np.linalg.norm(sig, axis=1)
         self._plan = (np.asarray(pos, dtype=float)[:, :3], sig, float(limit))
         self._static.pop("plan", None)
-        self._wake.set()
 
     # ---- the publisher thread ------------------------------------------------------------------
 
@@ -192,30 +169,57 @@ class LiveView:
             self._channels[topic] = ch
         return ch
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self._wake.wait(1.0 / SCENE_HZ)
-            self._wake.clear()
-            while self._q:
-                topic, schema, msg, t_ns, data = self._q.popleft()
+    def serve(self, q) -> None:
+        """Take what the rig sends (the parent's LiveView) and publish it, until "stop"."""
+        import queue as queue_mod
+
+        while True:
+            try:
+                item = q.get(timeout=DRAIN_S)
+            except queue_mod.Empty:
+                item = None
+            while item is not None:
+                kind = item[0]
+                if kind == "stop":
+                    return
+                if kind == "msg":
+                    self._q.append(item[1:])
+                elif kind == "frame":
+                    self._image = item[1]
+                elif kind == "plan":
+                    self.set_plan(*item[1:])
+                elif kind == "world":
+                    self.world = item[1]
+                elif kind == "sizes":
+                    self.tag_sizes, self.table_z = item[1], item[2]
                 try:
-                    self._channel(topic, schema).log(data if data is not None else self._encoders[schema](msg), log_time=t_ns)
-                    self.published += 1
-                except Exception:  # a message the encoder refuses is dropped, never the thread
-                    self.dropped += 1
-                    continue
+                    item = q.get_nowait()
+                except queue_mod.Empty:
+                    item = None
+            self.publish()
+
+    def publish(self) -> None:
+        while self._q:
+            topic, schema, msg, t_ns, data = self._q.popleft()
+            try:
+                self._channel(topic, schema).log(data if data is not None else self._encoders[schema](msg), log_time=t_ns)
+                self.published += 1
+            except Exception:  # a message the encoder refuses is dropped, never the process
+                self.dropped += 1
+                continue
+            if msg is not None:
                 self._note(topic, msg)
-            now = time.monotonic()
-            if now - self._t_scene >= 1.0 / SCENE_HZ:
-                self._t_scene = now
-                self._publish_scene()
-            if self._image is not None and now - self._t_image >= 1.0 / IMAGE_HZ:
-                self._t_image = now
-                img, self._image = self._image, None
-                try:
-                    self._publish_image(*img)
-                except Exception:
-                    self.dropped += 1
+        now = time.monotonic()
+        if now - self._t_scene >= 1.0 / SCENE_HZ:
+            self._t_scene = now
+            self._publish_scene()
+        if self._image is not None and now - self._t_image >= 1.0 / IMAGE_HZ:
+            self._t_image = now
+            img, self._image = self._image, None
+            try:
+                self._publish_image(*img)
+            except Exception:
+                self.dropped += 1
 
     def _note(self, topic: str, msg: dict) -> None:
         if topic == "/tool/pose":
@@ -311,12 +315,26 @@ class LiveView:
                     ],
                 )
             ents.append(self._path_entity)
-        if self.world is not None:
-            try:
-                ents += self.world()
-            except Exception:
-                self.dropped += 1
+        if self.world:
+            ents += self._world_entities()
         self._scene_ch.log(SceneUpdate(entities=ents))
+
+    def _world_entities(self) -> list:
+        """The physics rig's arm and objects from plain data: (entity, "cylinder" or "cube",
+        position, quaternion x y z w, size x y z, rgba) each (sim/physics_rig.py)."""
+        from foxglove.messages import CubePrimitive, CylinderPrimitive, SceneEntity, Vector3
+
+        groups: dict[str, tuple[list, list]] = {}
+        for entity, shape, pos, quat, size, rgba in self.world:
+            cyl, cubes = groups.setdefault(entity, ([], []))
+            sz = Vector3(x=float(size[0]), y=float(size[1]), z=float(size[2]))
+            if shape == "cylinder":
+                cyl.append(
+                    CylinderPrimitive(pose=pose_msg(pos, quat), size=sz, bottom_scale=1.0, top_scale=1.0, color=color_msg(*rgba))
+                )
+            else:
+                cubes.append(CubePrimitive(pose=pose_msg(pos, quat), size=sz, color=color_msg(*rgba)))
+        return [SceneEntity(id=e, frame_id="panda_link0", cylinders=c, cubes=b) for e, (c, b) in groups.items()]
 
     def _publish_image(self, t_ns: int, frame: Any, base_T_ee, found: list, intr, ee_T_cam: np.ndarray) -> None:
         from foxglove.messages import RawImage, Timestamp
@@ -353,13 +371,159 @@ class LiveView:
         )
 
     def close(self) -> None:
-        self._stop.set()
-        self._wake.set()
-        self._thread.join(timeout=2)
         try:
             self.server.stop()
         except Exception:
             pass
+
+
+def _serve(host: str, port: int, name: str, q, result) -> None:
+    """The live view's process: the server, fed by the rig's process through `q`."""
+    try:
+        pub = _Publisher(f"{host}:{port}", name)
+    except LiveError as e:
+        result.put(("error", str(e)))
+        return
+    result.put(("ok", pub.port))
+    try:
+        pub.serve(q)
+        pub.publish()
+    finally:
+        result.put(("done", pub.published, pub.dropped))
+        pub.close()
+
+
+class LiveView:
+    """The live view, served from a process of its own: the rig's threads only hand it
+    messages (a queue put, the payloads encoded already), never the interpreter's time to
+    encode, build scenes or draw images. `close()` stops it."""
+
+    def __init__(self, address: str = DEFAULT_ADDRESS, name: str = "hybridctl") -> None:
+        import importlib.util
+        import multiprocessing
+
+        if importlib.util.find_spec("foxglove") is None:
+            raise LiveError("--live needs the foxglove-sdk package: pip install 'hybridctl[live]'")
+        host, port = parse_address(address)
+        ctx = multiprocessing.get_context("spawn")
+        self._q = ctx.Queue(QUEUE)
+        self._result = ctx.Queue()
+        self._proc = ctx.Process(
+            target=_serve, args=(host, port, name, self._q, self._result), name="hybridctl-live", daemon=True
+        )
+        self._proc.start()
+        try:
+            status = self._result.get(timeout=120)
+        except Exception:
+            self._proc.kill()
+            raise LiveError("--live: the live view's process did not start within 120 s") from None
+        if status[0] == "error":
+            self._proc.join(timeout=5)
+            raise LiveError(status[1])
+        self.host, self.port = host, int(status[1])
+        self.dropped = 0  # messages the queue had no room for; at close, plus the publisher's
+        self.published = 0  # known at close
+        self._tag_sizes: dict[int, float] = {}
+        self._table_z = 0.0
+        self._world: Callable[[], list] | None = None
+        self._world_stop = threading.Event()
+        self._world_thread: threading.Thread | None = None
+        self._t_frame = 0.0
+        self._closed = False
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def _put(self, item) -> None:
+        import queue as queue_mod
+
+        try:
+            self._q.put_nowait(item)
+        except (queue_mod.Full, ValueError, OSError):  # full, or closed under a late thread
+            self.dropped += 1
+
+    # ---- what the rig hands over (any thread; never blocks) ----------------------------------
+
+    def offer(self, topic: str, schema: str, msg: dict, t_ns: int, data: bytes | None = None) -> None:
+        """A message of the recording's (its CDR payload `data` if the recorder encoded it,
+        else encoded in the live view's process). The message itself goes along only where
+        the scene needs it (the tool's pose, the keypoints)."""
+        scene = topic == "/tool/pose" or topic.startswith("/keypoints/")
+        self._put(("msg", topic, schema, msg if scene or data is None else None, int(t_ns), data))
+
+    def offer_frame(
+        self, t_ns: int, frame: Any, base_T_ee: np.ndarray | None, found: list, intr: Any, ee_T_cam: np.ndarray
+    ) -> None:
+        """A camera frame and what was detected in it; sent at IMAGE_HZ at most, drawn there."""
+        now = time.monotonic()
+        if now - self._t_frame < 1.0 / IMAGE_HZ:
+            return
+        self._t_frame = now
+        self._put(("frame", (int(t_ns), frame, base_T_ee, list(found), intr, ee_T_cam)))
+
+    def set_plan(self, pos: np.ndarray, sigma: np.ndarray, limit: float) -> None:
+        """The transported plan (N x 3) and the GP's standard deviation along it."""
+        self._put(("plan", np.asarray(pos, dtype=float), np.asarray(sigma, dtype=float), float(limit)))
+
+    @property
+    def tag_sizes(self) -> dict[int, float]:
+        return self._tag_sizes
+
+    @tag_sizes.setter
+    def tag_sizes(self, sizes: dict[int, float]) -> None:
+        self._tag_sizes = {int(k): float(v) for k, v in sizes.items()}
+        self._put(("sizes", self._tag_sizes, self._table_z))
+
+    @property
+    def table_z(self) -> float:
+        return self._table_z
+
+    @table_z.setter
+    def table_z(self, z: float) -> None:
+        self._table_z = float(z)
+        self._put(("sizes", self._tag_sizes, self._table_z))
+
+    @property
+    def world(self) -> Callable[[], list] | None:
+        return self._world
+
+    @world.setter
+    def world(self, fn: Callable[[], list] | None) -> None:
+        """The physics rig's arm and objects as plain data (sim/physics_rig.py), sampled
+        at SCENE_HZ by a thread of this process and sent along."""
+        self._world = fn
+        if fn is not None and self._world_thread is None:
+            self._world_thread = threading.Thread(target=self._sample_world, name="live-world", daemon=True)
+            self._world_thread.start()
+
+    def _sample_world(self) -> None:
+        while not self._world_stop.wait(1.0 / SCENE_HZ):
+            fn = self._world
+            if fn is None:
+                continue
+            try:
+                self._put(("world", fn()))
+            except Exception:
+                self.dropped += 1
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._world_stop.set()
+        if self._world_thread is not None:
+            self._world_thread.join(timeout=2)
+        self._put(("stop",))
+        try:
+            status = self._result.get(timeout=10)
+            if status[0] == "done":
+                self.published, self.dropped = int(status[1]), self.dropped + int(status[2])
+        except Exception:
+            pass
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.kill()
 
 
 # foxglove-sdk 0.30 speaks the Foxglove WebSocket protocol under the subprotocol

@@ -29,7 +29,6 @@ import numpy as np
 
 from ..emulator import Emulator
 from ..geometry import quat_to_matrix
-from ..live import color_msg, pose_msg
 from ..robot.base import Pose
 from ..task import Task
 from . import outcomes as judges
@@ -211,41 +210,39 @@ class PhysicsRig(SimRig):
 
 
 def scene_entities(world) -> Callable[[], list]:
-    """For the live view's 3-D scene (live.py): the physics rig's soft arm (its segments
-    as cylinders) and objects (cylinders, cups and markers as cylinders, walls as boxes),
-    where the physics has them when called."""
-    from foxglove.messages import CubePrimitive, CylinderPrimitive, SceneEntity, Vector3
-
+    """For the live view's 3-D scene (live.py), as plain data it can send to its process:
+    the soft arm's segments as cylinders and the objects (cylinders, cups and markers as
+    cylinders, walls as boxes) where the physics has them when called, each
+    (entity, "cylinder" or "cube", position, quaternion x y z w, size x y z, rgba)."""
     arm = world.spec.arm
 
     def entities() -> list:
         d = world.data
-        segs = []
+        out: list = []
         for i in range(arm.segments):
             b = world.model.body(f"seg{i}").id
             R = d.xmat[b].reshape(3, 3)
             mid = d.xpos[b] + R[:, 2] * (arm.seg_len / 2)
             q = d.xquat[b]
             rm = arm.segment(i)[0]
-            segs.append(
-                CylinderPrimitive(
-                    pose=pose_msg(mid, (q[1], q[2], q[3], q[0])),
-                    size=Vector3(x=2 * rm, y=2 * rm, z=arm.seg_len),
-                    bottom_scale=1.0,
-                    top_scale=1.0,
-                    color=color_msg(0.95, 0.55, 0.45),
+            out.append(
+                (
+                    "soft_arm",
+                    "cylinder",
+                    mid.tolist(),
+                    [q[1], q[2], q[3], q[0]],
+                    (2 * rm, 2 * rm, arm.seg_len),
+                    (0.95, 0.55, 0.45, 1.0),
                 )
             )
-        out = [SceneEntity(id="soft_arm", frame_id="panda_link0", cylinders=segs)]
         for o in world.spec.objects:
             b = world.model.body(o.name).id
             q = d.xquat[b]
-            pose = pose_msg(d.xpos[b], (q[1], q[2], q[3], q[0]))
+            quat = [float(q[1]), float(q[2]), float(q[3]), float(q[0])]
             if isinstance(o, (CylinderSpec, CupSpec, MarkerSpec)):
                 h = o.height_m if not isinstance(o, MarkerSpec) else 0.001
                 z0 = 0.0 if isinstance(o, CylinderSpec) else h / 2  # a cup's origin is its base
-                R = quat_to_matrix(np.array([q[1], q[2], q[3], q[0]]))
-                centre = d.xpos[b] + R[:, 2] * z0
+                centre = d.xpos[b] + quat_to_matrix(np.array(quat))[:, 2] * z0
                 rgb = (
                     (0.8, 0.1, 0.1)
                     if isinstance(o, CylinderSpec)
@@ -253,36 +250,22 @@ def scene_entities(world) -> Callable[[], list]:
                     if isinstance(o, CupSpec)
                     else (0.1, 0.7, 0.1)
                 )
-                out.append(
-                    SceneEntity(
-                        id=o.name,
-                        frame_id="panda_link0",
-                        cylinders=[
-                            CylinderPrimitive(
-                                pose=pose_msg(centre, (q[1], q[2], q[3], q[0])),
-                                size=Vector3(x=o.diameter_m, y=o.diameter_m, z=h),
-                                bottom_scale=1.0,
-                                top_scale=1.0,
-                                color=color_msg(*rgb, 0.8),
-                            )
-                        ],
-                    )
-                )
+                out.append((o.name, "cylinder", centre.tolist(), quat, (o.diameter_m, o.diameter_m, h), (*rgb, 0.8)))
             elif isinstance(o, WallsSpec):
                 half = o.opening_m / 2 + o.length_m / 2
                 yaw = math.radians(o.yaw_deg)
-                cubes = []
                 for side in (-1, 1):
-                    c = np.array([o.x - side * half * math.sin(yaw), o.y + side * half * math.cos(yaw), o.height_m / 2])
-                    cubes.append(
-                        CubePrimitive(
-                            pose=pose_msg(c, (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))),
-                            size=Vector3(x=o.thickness_m, y=o.length_m, z=o.height_m),
-                            color=color_msg(0.6, 0.6, 0.6, 0.8),
+                    c = [o.x - side * half * math.sin(yaw), o.y + side * half * math.cos(yaw), o.height_m / 2]
+                    out.append(
+                        (
+                            o.name,
+                            "cube",
+                            c,
+                            [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
+                            (o.thickness_m, o.length_m, o.height_m),
+                            (0.6, 0.6, 0.6, 0.8),
                         )
                     )
-                out.append(SceneEntity(id=o.name, frame_id="panda_link0", cubes=cubes))
-            del pose
         return out
 
     return entities
