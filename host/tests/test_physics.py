@@ -148,21 +148,25 @@ def _run_board(bus, tmp_path, ref_um: int, hang_guard_s: float = 60.0):
             b.set_mode("RUN")
             t0 = time.perf_counter()
             k = 0
-            seen: list[tuple[float, int]] = []  # (physics time s, len_um)
+            seen: list[tuple[float, int, float]] = []  # (physics time s, len_um, tendon 1's tension N)
             while True:
                 b.send_ref(ref_um, 0)
                 k += 1
                 time.sleep(max(0.0, t0 + k / 50 - time.perf_counter()))
                 if k % 10 == 0:
-                    seen.append((bus.steps * h, b.state().fields["len_um"][0]))
-                    recent = [v for t, v in seen if t >= seen[-1][0] - 1.0]
+                    seen.append((bus.steps * h, b.state().fields["len_um"][0], bus.loads[0].tension_n))
+                    recent = [v for t, v, _f in seen if t >= seen[-1][0] - 1.0]
                     if seen[-1][0] > 2.0 and seen[0][0] < seen[-1][0] - 1.0 and max(recent) - min(recent) < 100:
                         break
                 assert time.perf_counter() - t0 < hang_guard_s, f"the tendon did not come to rest: {seen[-5:]}"
             s = b.state()
             limit = b.get_param("out_limit")
             b.set_mode("HOLD")
-        return s, limit
+        # the tension over the last second of physics time: on a busy machine the stalled
+        # servo and the cable ring about the balance, and one reading may fall anywhere on it
+        last = [f for t, _v, f in seen if t >= seen[-1][0] - 1.0]
+        print(f"tendon 1's tension over the last second: median {np.median(last):.1f}, {min(last):.1f}-{max(last):.1f} N")
+        return s, limit, float(np.median(last))
     finally:
         bus.stop()
         emu.stop()
@@ -179,7 +183,7 @@ def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_ser
     free = P.PhysicsWorld()
     free.place([0.5, 0.0, 0.6], P.DOWN_XYZW)
     bus = PhysicsBus(free)
-    s, limit = _run_board(bus, tmp_path / "free", 20_000)
+    s, limit, _tension = _run_board(bus, tmp_path / "free", 20_000)
     assert s.fields["len_um"][0] == pytest.approx(20_000, abs=1_000), s.fields
     assert bus.pulled_m()[0] == pytest.approx(0.020, abs=0.001)
     by = [free.model.joint(f"by{i}").qposadr[0] for i in range(free.spec.arm.segments)]
@@ -191,7 +195,7 @@ def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_ser
     blocked.place([0.5, 0.0, 0.6], P.DOWN_XYZW)
     blocked.lock_arm()  # held straight by something that does not give
     bus = PhysicsBus(blocked)
-    s, limit = _run_board(bus, tmp_path / "blocked", 60_000)
+    s, limit, tension = _run_board(bus, tmp_path / "blocked", 60_000)
     length = s.fields["len_um"][0]
     assert abs(s.fields["out"][0]) >= limit * 0.95, (s.fields["out"], limit)  # output at its limit
     assert length < 30_000, s.fields  # far short of the 60 mm reference: stalled
@@ -201,7 +205,6 @@ def test_the_firmware_pulls_the_physical_tendon_and_a_blocked_one_stalls_its_ser
     from firmware.dxl import models
 
     t_stall = models.model(30)["stall_torque_nm"] * limit / 885 / bus.r
-    tension = blocked.tension()[0]
     assert tension == pytest.approx(t_stall, rel=0.15), (tension, t_stall)
 
 
