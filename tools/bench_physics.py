@@ -3,7 +3,7 @@ without the arm's 20 segments (the flange and a cylinder only), in one run.
 
     python tools/bench_physics.py [--seconds 5]
 
-Prints the cost of one 0.5 ms step, the real-time factor (simulated over wall-clock
+Prints the cost of one step (sim/physics.py's TIMESTEP_S, 1 ms), the real-time factor (simulated over wall-clock
 seconds, on one core) and the ratio to the baseline; and the arm's static shape under full
 gravity (hanging, and held level), the numbers the README quotes.
 """
@@ -45,7 +45,7 @@ def main() -> int:
     cyl = [P.CylinderSpec("red", 0.55, 0.0)]
     base_us, base_rtf = cost(P.WorldSpec(arm=P.SoftArmSpec(segments=1), objects=cyl), a.seconds, 0.0)
     arm_us, arm_rtf = cost(P.WorldSpec(objects=cyl), a.seconds, 0.01)
-    print(f"physics step (0.5 ms): soft arm world {arm_us:.0f} us, real-time factor {arm_rtf:.2f}")
+    print(f"physics step ({P.TIMESTEP_S * 1000:g} ms): soft arm world {arm_us:.0f} us, real-time factor {arm_rtf:.2f}")
     print(f"baseline (one segment): {base_us:.0f} us, real-time factor {base_rtf:.2f}; ratio {arm_us / base_us:.1f}x")
     # the arm's shape at full gravity
     w = P.PhysicsWorld(P.WorldSpec(viscous_s=0.3))

@@ -66,7 +66,7 @@ criteria. sim/coupling.py puts the real firmware's simulated servos on the tendo
 Not yet (issue 15): a grasp. Pulled 25-70 mm the arm's distal part curls into a spiral
 3-4 cm across (the moment T d falls with the radius, the stiffness with its fourth power:
 the tip curls 125 times tighter than the base), so in the set-ups tried (hanging beside a
-lying 7 cm cylinder held in place, at 12 heights and offsets; lying on the table tangent to
+lying 7 cm cylinder held in place beside segments 12-17; lying on the table tangent to
 a standing one, the flange tilted 45-90 deg and its tip 0-13 cm past it) the spiral forms
 beside the cylinder or hooks over its top, touches it with one to three segments, and
 cradles nothing of 7 cm. The paper's arm must differ in what its text does not give (the
