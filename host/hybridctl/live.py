@@ -239,11 +239,29 @@ class _Publisher:
                 self._tags[tid] = (pos, np.array([q["x"], q["y"], q["z"], q["w"]]), self.tag_sizes.get(tid, 0.03))
                 self._static.pop(f"tag_{tid}", None)
 
+    @staticmethod
+    def _line(entity: str, kind: str, points: list, thickness: float, color=None, colors=None):
+        """A scene entity of one line (a LineStrip or LineLoop) through foxglove Point3s."""
+        from foxglove.messages import LinePrimitive, LinePrimitiveLineType, SceneEntity
+
+        return SceneEntity(
+            id=entity,
+            frame_id="panda_link0",
+            lines=[
+                LinePrimitive(
+                    type=getattr(LinePrimitiveLineType, kind),
+                    pose=pose_msg(),
+                    thickness=thickness,
+                    points=points,
+                    color=color,
+                    colors=colors,
+                )
+            ],
+        )
+
     def _publish_scene(self) -> None:
         from foxglove.messages import (
             CubePrimitive,
-            LinePrimitive,
-            LinePrimitiveLineType,
             Point3,
             SceneEntity,
             SceneUpdate,
@@ -269,51 +287,19 @@ class _Publisher:
             R = quat_to_matrix(q)
             h = size / 2
             corners = [p + R @ np.array([sx * h, sy * h, 0.0]) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
-            st[f"tag_{tid}"] = SceneEntity(
-                id=f"tag_{tid}",
-                frame_id="panda_link0",
-                lines=[
-                    LinePrimitive(
-                        type=LinePrimitiveLineType.LineLoop,
-                        pose=pose_msg(),
-                        thickness=0.004,
-                        points=[Point3(x=float(c[0]), y=float(c[1]), z=float(c[2])) for c in corners],
-                        color=color_msg(0.1, 0.9, 0.2),
-                    )
-                ],
-            )
+            pts = [Point3(x=float(c[0]), y=float(c[1]), z=float(c[2])) for c in corners]
+            st[f"tag_{tid}"] = self._line(f"tag_{tid}", "LineLoop", pts, 0.004, color=color_msg(0.1, 0.9, 0.2))
         if self._plan is not None and "plan" not in st:
             pos, sigma, limit = self._plan
             step = max(1, len(pos) // 600)  # at most 600 points
-            st["plan"] = SceneEntity(
-                id="plan",
-                frame_id="panda_link0",
-                lines=[
-                    LinePrimitive(
-                        type=LinePrimitiveLineType.LineStrip,
-                        pose=pose_msg(),
-                        thickness=0.004,
-                        points=[Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in pos[::step]],
-                        colors=[uncertainty_colour(float(v), limit) for v in sigma[::step]],
-                    )
-                ],
+            pts = [Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in pos[::step]]
+            st["plan"] = self._line(
+                "plan", "LineStrip", pts, 0.004, colors=[uncertainty_colour(float(v), limit) for v in sigma[::step]]
             )
         ents = list(st.values())
         if len(self._path) >= 2:
             if self._path_entity is None:
-                self._path_entity = SceneEntity(
-                    id="tool_path",
-                    frame_id="panda_link0",
-                    lines=[
-                        LinePrimitive(
-                            type=LinePrimitiveLineType.LineStrip,
-                            pose=pose_msg(),
-                            thickness=0.003,
-                            points=list(self._path),
-                            color=color_msg(1.0, 0.8, 0.1),
-                        )
-                    ],
-                )
+                self._path_entity = self._line("tool_path", "LineStrip", list(self._path), 0.003, color=color_msg(1.0, 0.8, 0.1))
             ents.append(self._path_entity)
         if self.world:
             ents += self._world_entities()
