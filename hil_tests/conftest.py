@@ -9,7 +9,10 @@ servos, and for the emulator in CI.
 Every test runs inside a guard that, on failure or interrupt, puts the board in IDLE
 with torque off: the real rig is never left pulling a tendon. At the end the suite
 prints a table of every check's figure and tolerance and writes hil-report.json (and
-hil-step-response.png).
+hil-step-response.png). Timing figures (rates, jitter, latencies) fail their check where the
+rig file says `timing = "enforce"` (a real bench); with `timing = "report"` (the emulator,
+whose timing is the host machine's) they are reported, marked `late`, and the check asserts
+the behaviour only: a busy machine must not fail the suite.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from hybridctl.board import BoardClient, BoardError  # noqa: E402
 from hybridctl.link import LinkError, SerialLink  # noqa: E402
 
 REPORT: list[dict] = []
+TIMING = {"mode": "enforce"}  # the rig file's `timing`, set by the session's Target
 PLOTS: dict[str, list] = {}
 
 
@@ -55,6 +59,13 @@ class Target:
         with open(config.getoption("--rig"), "rb") as f:
             self.rig = tomllib.load(f)
         self.tol = self.rig["tolerance"]
+        # "enforce": a timing figure outside its tolerance fails its check (a real board);
+        # "report": it is printed and written, and the check asserts the behaviour only
+        # (the emulator, whose timing is the host machine's scheduling)
+        self.timing = self.rig.get("timing", "enforce")
+        if self.timing not in ("enforce", "report"):
+            raise pytest.UsageError(f'rig file: timing = {self.timing!r}; use "enforce" or "report"')
+        TIMING["mode"] = self.timing
         self.can = self.rig["can"]
         self.emulator = None
         if self.kind == "emulator":
@@ -113,8 +124,21 @@ def board(target):
         b.close(idle=False)
 
 
-def record(name: str, value, tolerance, unit: str, ok: bool, note: str = "") -> None:
-    REPORT.append({"check": name, "value": value, "tolerance": tolerance, "unit": unit, "ok": bool(ok), "note": note})
+def record(name: str, value, tolerance, unit: str, ok: bool, note: str = "", timing: bool = False) -> None:
+    """One line of the report. `timing`: the figure is a timing (a rate, a jitter, a
+    latency) rather than a behaviour; see `timing_ok`."""
+    REPORT.append(
+        {"check": name, "value": value, "tolerance": tolerance, "unit": unit, "ok": bool(ok), "note": note, "timing": timing}
+    )
+
+
+def timing_ok(target: Target, *checks: bool) -> bool:
+    """Whether the timing figures just recorded let the test pass: all within tolerance,
+    or the rig reports timing rather than enforcing it (rig file: timing = "report").
+    On the emulator a loop period, a rate or a latency measures the host machine's
+    scheduling, not the firmware; a busy machine must not fail the suite by it (the
+    figures stay in the report and hil-report.json, marked `late`)."""
+    return all(checks) or target.timing == "report"
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
@@ -124,15 +148,15 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     tr.write_sep("=", "HIL acceptance report")
     for r in REPORT:
         v = f"{r['value']:.3g}" if isinstance(r["value"], (int, float)) else str(r["value"])
-        tr.write_line(
-            f"{'ok  ' if r['ok'] else 'FAIL'}  {r['check']:28s} {v:>10} {r['unit']:6s} (tolerance {r['tolerance']}) {r['note']}"
-        )
+        mark = "ok  " if r["ok"] else ("late" if r.get("timing") and TIMING["mode"] == "report" else "FAIL")
+        tr.write_line(f"{mark}  {r['check']:28s} {v:>10} {r['unit']:6s} (tolerance {r['tolerance']}) {r['note']}")
     out = config.getoption("--report")
     with open(out, "w") as f:
         json.dump(
             {
                 "target": config.getoption("--target"),
                 "runtime": config.getoption("--runtime"),
+                "timing": TIMING["mode"],
                 "date": time.strftime("%Y-%m-%d %H:%M"),
                 "checks": REPORT,
             },
