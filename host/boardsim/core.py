@@ -140,16 +140,22 @@ class EmulatedBoard:
 
     # ---- the reboot loop ----------------------------------------------------------------------
 
+    def boot(self):
+        """The firmware booted on a fresh HAL (the caller runs its loop: `run` here, or one
+        period at a time in the lockstep simulation, hybridctl/sim/lockstep.py)."""
+        h = simhal.SimHAL(self.clock, self.servos, self.storage, reset_cause=self.reset_cause, board_id=self.board_id)
+        h.link = self.link
+        h.idle_hook = self.idle
+        self.hal = h
+        self.board = Board(h)
+        self.boots += 1
+        return self.board
+
     def run(self, running):
         """Boot the firmware and run it; boot again after a reset, until running() is false."""
         while running():
-            h = simhal.SimHAL(self.clock, self.servos, self.storage, reset_cause=self.reset_cause, board_id=self.board_id)
-            h.link = self.link
-            h.idle_hook = self.idle
-            self.hal = h
             try:
-                self.board = Board(h)
-                self.boots += 1
+                self.boot()
                 self.board.run()
             except Reset:
                 continue

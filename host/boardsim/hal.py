@@ -191,6 +191,9 @@ class SimClock:
             f(us)
 
 
+POLL_JUMP_US = 100
+
+
 class SimUart:
     """The servo bus UART: bytes written reach the simulated servos after their wire time;
     replies become readable when they have crossed the wire (at `baud`)."""
@@ -252,6 +255,16 @@ class SimUart:
                         due = p[0]
                 if due > clock.t_us:
                     clock._sleep_real_us(min(due - clock.t_us, 5000))
+            elif not self.rx and self.pending:
+                # stepped: the driver's poll would spin through the wire time, 2 us a poll;
+                # the clock goes there in steps of at most POLL_JUMP_US instead (a timeout
+                # of the driver's is then seen at most that late)
+                due = self.pending[0][0]
+                for p in self.pending:
+                    if p[0] < due:
+                        due = p[0]
+                if due > clock.t_us:
+                    clock._advance(min(int(due - clock.t_us + 0.999), POLL_JUMP_US))
             now = clock.t_us
             if self.pending:
                 keep = []

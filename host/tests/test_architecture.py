@@ -22,8 +22,9 @@ PACKAGES = {
 # who may import the simulated world: the rig factory (the registry), the demo, the evaluation
 SIM_IMPORTERS = ("hybridctl.devices", "hybridctl.demo", "hybridctl.eval")
 # host modules that may import the firmware or its fakes: to run them, or their control
-# tables; the physics rig's servo bus (its simulated servos wind the physics' tendons)
-FIRMWARE_IMPORTERS = ("hybridctl.emulator", "hybridctl.servo_tools", "hybridctl.sim.coupling")
+# tables; the physics rig's servo bus (its simulated servos wind the physics' tendons); the
+# lockstep simulation (it runs the emulated board one period at a time on its stepped clock)
+FIRMWARE_IMPORTERS = ("hybridctl.emulator", "hybridctl.servo_tools", "hybridctl.sim.coupling", "hybridctl.sim.lockstep")
 
 
 def _modules() -> dict[str, str]:

@@ -174,3 +174,19 @@ def through_opening(w: PhysicsWorld, watch: Watch, obj: str, walls: str) -> Outc
     if off > ws.opening_m / 2 - r:
         return Outcome(False, 0.0, f"the {obj} crossed the line {_mm(off)} off the opening's centre: not through it")
     return Outcome(True, 1.0, f"the {obj} came through the opening at t = {path[k][0]:.1f} s, {_mm(off)} off its centre")
+
+
+def judge(task, w: PhysicsWorld, watch: Watch) -> Outcome:
+    """The task's judge ([sim] outcome: its name and the objects it takes) on the world as it is."""
+    if task.sim_outcome is None:
+        return Outcome(False, 0.0, f"task {task.name!r} names no [sim] outcome to judge")
+    name, names = task.sim_outcome
+    if name == "stacked":
+        return stacked(w, names[0], names[1])
+    if name == "pulled":
+        return pulled(w, names[0], names[1])
+    if name == "grasped":
+        return grasped(w, watch, names[0])
+    if name == "pick_and_place":
+        return pick_and_place(w, watch, names[0], names[1])
+    return through_opening(w, watch, names[0], names[1])

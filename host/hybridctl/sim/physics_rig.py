@@ -181,20 +181,8 @@ class PhysicsRig(SimRig):
     def outcome(self) -> judges.Outcome:
         """The task's judge on the world as it is (a stacking judge lets it settle a second
         more first, with the physics thread held)."""
-        if self.task.sim_outcome is None:
-            return judges.Outcome(False, 0.0, f"task {self.task.name!r} names no [sim] outcome to judge")
-        judge, names = self.task.sim_outcome
         with self.bus.lock:
-            w = self.world
-            if judge == "stacked":
-                return judges.stacked(w, names[0], names[1])
-            if judge == "pulled":
-                return judges.pulled(w, names[0], names[1])
-            if judge == "grasped":
-                return judges.grasped(w, self.watch, names[0])
-            if judge == "pick_and_place":
-                return judges.pick_and_place(w, self.watch, names[0], names[1])
-            return judges.through_opening(w, self.watch, names[0], names[1])
+            return judges.judge(self.task, self.world, self.watch)
 
     def live_scene(self) -> Callable[[], list]:
         """The soft arm and the objects for the live view's 3-D scene (live.py)."""

@@ -1,0 +1,81 @@
+"""Lockstep simulated time (issue 16, item 5): the unchanged firmware, the link, the host
+and the physics on one clock. Its timing is the firmware's own on the simulated clock (no
+wall clock anywhere), so these tests may assert it exactly; and the same inputs give the
+same numbers, bit for bit."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from hybridctl.sim.lockstep import Lockstep, LockstepError, sample  # noqa: E402
+from hybridctl.sim.scene import demo_scene  # noqa: E402
+from hybridctl.task import load  # noqa: E402
+from protocol import codec as C  # noqa: E402
+
+EVENT_NAMES = {v: k for k, v in C.EVENTS}
+
+
+def _press_and_watch(task) -> tuple[str, list[int], float]:
+    """TEACH, button 0 (both tendons in) held 0.5 s simulated, released: the digest of the
+    world's state and the STATEs' references each host period, the reference gained."""
+    ls = Lockstep(task, demo_scene(task))
+    ls.connect()
+    ls.set_mode("TEACH")
+    refs: list[int] = []
+    ls.advance(0.1, lambda t: refs.append(ls.state["ref_um"][0]) if ls.state else None)
+    r0 = ls.state["ref_um"][0]
+    ls.hal.buttons[0].press()
+    ls.advance(0.5, lambda t: refs.append(ls.state["ref_um"][0]))
+    ls.hal.buttons[0].release()
+    ls.advance(0.3, lambda t: refs.append(ls.state["ref_um"][0]))
+    digest = hashlib.sha256(ls.world.state().tobytes() + np.array(refs).tobytes()).hexdigest()
+    return digest, refs, ls.state["ref_um"][0] - r0
+
+
+def test_the_same_inputs_give_the_same_world_bit_for_bit_and_the_firmware_ramps_on_its_clock():
+    task = load("stack")
+    a, refs, gained = _press_and_watch(task)
+    b, _, _ = _press_and_watch(task)
+    assert a == b
+    # the firmware's button ramp (ramp_um_s = 20 mm/s) over 0.5 s of the simulated clock:
+    # exactly what its own loop makes of it, whatever this machine's load
+    assert 9000 <= gained <= 10100, gained
+    assert refs == sorted(refs), "the reference only rises while the button is held"
+
+
+def test_the_reference_watchdog_fires_on_the_simulated_clock():
+    task = load("stack")
+    ls = Lockstep(task, demo_scene(task))
+    ls.connect()
+    timeout_ms = ls.get_param("ref_timeout_ms")
+    ls.send_ref(np.array([0.002, 0.002]))
+    ls.set_mode("RUN")
+    ls.advance(0.3, lambda t: ls.send_ref(np.array([0.002, 0.002])))
+    n = len(ls.events)
+    t_last = ls.t_sent
+    ls.advance(0.5)  # the host goes quiet on references (its heartbeats go on)
+    ev = [e for e in ls.events[n:] if EVENT_NAMES.get(e["code"]) == "REF_TIMEOUT"]
+    assert ev, [EVENT_NAMES.get(e["code"]) for e in ls.events[n:]]
+    assert timeout_ms <= ev[0]["value"] <= timeout_ms + 4, (ev[0]["value"], timeout_ms)
+    assert ls.mode() == "HOLD"
+    assert ls.t - t_last >= 0.5
+    with pytest.raises(LockstepError, match="refused SET_MODE"):
+        ls.command("SET_MODE", mode=99)
+
+
+def test_the_plan_is_sampled_between_and_beyond_its_samples():
+    from types import SimpleNamespace
+
+    t = np.array([0.0, 0.02, 0.04])
+    pos = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.02, 0.0, 0.0]])
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (3, 1))
+    ten = np.array([[0.0, 0.0], [0.001, 0.002], [0.002, 0.004]])
+    res = SimpleNamespace(t=t + 5.0, pos=pos, quat=quat, tendon=ten)  # a plan's times need not start at 0
+    p, q, k = sample(res, 0.03)
+    assert np.allclose(p, [0.015, 0, 0]) and np.allclose(k, [0.0015, 0.003]) and np.allclose(q, [1, 0, 0, 0])
+    assert np.allclose(sample(res, 9.0)[0], pos[-1]) and np.allclose(sample(res, -1.0)[0], pos[0])
