@@ -22,6 +22,7 @@ import numpy as np
 from .board import BoardError
 from .demos import read_demo
 from .link import LinkLost
+from .perception.tags import PerceptionError
 from .plot import plot_recording
 from .robot.base import RobotError
 from .run import RunRefused, run
@@ -62,7 +63,8 @@ def contact_errors(task: Task, teach_res, rows_actual: np.ndarray, t_exec: np.nd
     return out
 
 
-ENDED = (SessionError, BoardError, LinkLost, RobotError)  # a teach or run that ended safely, with the reason
+# a teach or run that ended safely, with the reason (a look that missed a tag among them)
+ENDED = (SessionError, BoardError, LinkLost, RobotError, PerceptionError)
 
 
 def demo(

@@ -14,7 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -68,17 +68,20 @@ def plan(
     speed: float | None = None,
     arm: ArmModel = PANDA,
     tendon_limits_m: tuple[np.ndarray, np.ndarray] | None = None,
+    options: dict[str, Any] | None = None,
 ) -> tuple[Demo, Result, preflight.Report, float]:
     """Transport the best-fitting demonstration onto the targets and check it for `arm`:
-    (demo, plan, preflight report, transport milliseconds)."""
-    opts = Options(
-        linear=cast(Any, task.linear),
+    (demo, plan, preflight report, transport milliseconds). `options`: transport Options
+    that replace the task's (the evaluation's variants)."""
+    fields: dict[str, Any] = dict(
+        linear=task.linear,
         keep_z=task.keep_z,
-        offset_frame=cast(Any, task.offset_frame),
-        orientation=cast(Any, task.orientation),
+        offset_frame=task.offset_frame,
+        orientation=task.orientation,
         speed=speed or task.speed,
         rate=task.rate_hz,
     )
+    opts = Options(**{**fields, **(options or {})})
     t0 = time.perf_counter()
     try:
         demo, _scores = choose_demo(demos, targets, opts)

@@ -274,3 +274,22 @@ def test_entering_a_loop_does_not_collect_the_heap():
     finally:
         gc.callbacks.remove(watch)
     del heap
+
+
+def test_a_run_whose_look_misses_a_tag_is_a_row_of_the_demo_not_its_end(monkeypatch, tmp_path):
+    """A loaded machine once left a demo's look without a tag (PerceptionError): the run is a
+    row with its reason, and the demo goes on with the next scene."""
+    from types import SimpleNamespace
+
+    from hybridctl import demo as demo_mod
+    from hybridctl.perception.tags import PerceptionError
+    from hybridctl.sim.scene import demo_scene
+
+    def no_tag(*a, **k):
+        raise PerceptionError("tag(s) [14] not seen in 5 frame(s)")
+
+    monkeypatch.setattr(demo_mod, "run", no_tag)
+    rig = SimpleNamespace(board=SimpleNamespace(state=lambda: SimpleNamespace(mode="HOLD")))
+    task = T.load("stack")
+    row = demo_mod._run_one(rig, task, None, None, demo_scene(task), 3, str(tmp_path), False)
+    assert not row.ok and row.index == 3 and row.note == "ended: tag(s) [14] not seen in 5 frame(s)"

@@ -49,10 +49,20 @@ class Client:
                         return out
         return out
 
-    def reply(self, kinds, seconds=1.0):
+    def reply(self, kinds, seconds=5.0):
+        # a deadline, not a timing check: it returns with the reply (a busy machine may keep
+        # the emulated board waiting for the CPU, 1 s once in a loaded test run)
         got = [m for _, m in self.messages(seconds, kinds) if m[0] in kinds]
         assert got, f"no {kinds} within {seconds} s"
         return got[0]
+
+    def until(self, found, seconds=5.0, then=0.0):
+        """Messages until found(messages so far) is true (within `seconds`), and `then` more seconds of them."""
+        out = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not found(out):
+            out += self.messages(0.02)
+        return out + (self.messages(then) if then else [])
 
 
 @pytest.mark.parametrize("runtime", ["cpython", "micropython"])
@@ -62,15 +72,27 @@ def test_spec_only_client(tmp_path, runtime):
         c = Client(str(tmp_path / "b"))
         c.send("HELLO", schema_hash=schema, host="spec-client")
         assert c.reply(("HELLO_REPLY",))[3]["schema_hash"] == schema
-        c.send("SET_MODE", mode=2)  # RUN: references must follow within ref_timeout_ms (100 ms)
-        assert c.reply(("ACK", "NACK"), 0.3)[0] == "ACK"
-        states = []
-        for _ in range(60):  # 1.2 s at 50 Hz
-            c.send("TENDON_REF", ref_um=[7000, 4000])
-            states += [m for _, m in c.messages(0.02) if m[0] == "STATE"]
-        last = states[-1][3]
+        for _attempt in range(3):
+            # RUN: references must follow within ref_timeout_ms (100 ms); this process kept
+            # off the CPU longer than that (a busy machine) sends the board to HOLD, as it
+            # should: then the stream is tried again
+            c.send("SET_MODE", mode=2)
+            assert c.reply(("ACK", "NACK"))[0] == "ACK"
+            states = []
+            for _ in range(60):  # 1.2 s at 50 Hz
+                c.send("TENDON_REF", ref_um=[7000, 4000])
+                states += [m for _, m in c.messages(0.02) if m[0] == "STATE"]
+            last = states[-1][3]
+            if last["mode"] == 2:
+                break
         assert last["mode"] == 2 and abs(last["len_um"][0] - 7000) < 800 and abs(last["len_um"][1] - 4000) < 800, last
-        out = c.messages(0.4)
+
+        def held(out):
+            return any(m[0] == "EVENT" and m[3]["code"] == 5 for _, m in out) and any(
+                m[0] == "STATE" and m[3]["mode"] == 3 for _, m in out
+            )
+
+        out = c.until(held)
         c.send("HEARTBEAT")
         # on the board's own clock (header t_us), so that the host's scheduling does not
         # enter the figure: REF_TIMEOUT says how long the references had been missing (the
@@ -115,7 +137,7 @@ def test_spec_points_a_client_trips_on(tmp_path, runtime):
         # back its first STATE shows why (flags bit 2) until the next SET_MODE
         c.send("SET_MODE", mode=1)
         assert c.reply(("ACK", "NACK"))[0] == "ACK"
-        out = c.messages(1.2)
+        out = c.until(lambda o: any(m[0] == "EVENT" and m[3]["code"] == 6 for _, m in o), then=0.2)
         ev = [(t, m) for t, m in out if m[0] == "EVENT" and m[3]["code"] == 6]
         assert ev and 500 <= ev[0][1][3]["value"] <= 504, ev
         # the board stops writing to a host that may not be reading (a blocked USB write

@@ -30,7 +30,7 @@ USB-CDC timing (frames cross the link within the board's period).
 
 from __future__ import annotations
 
-import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -44,6 +44,7 @@ from ..geometry import DOWN, quat_to_matrix, resample_index, slerp_at
 from ..perception.tags import DetectConfig, TagDetector, keypoints_from_frames
 from ..robot.model import PANDA
 from ..run import plan as run_plan
+from ..session import SessionError
 from ..task import Task
 from ..transport.core import Demo, Keypoint, Result
 from . import outcomes as judges
@@ -241,6 +242,12 @@ class Lockstep:
     def send_ref(self, ref_m: np.ndarray) -> None:
         self.send("TENDON_REF", ref_um=[int(round(ref_m[0] * 1e6)), int(round(ref_m[1] * 1e6))])
 
+    def tendon_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The board's tendon limits (m), from its parameters (run.py reads them the same way)."""
+        lo = np.array([self.get_param(f"tendon{k}_min_um") for k in (1, 2)], dtype=float) / 1e6
+        hi = np.array([self.get_param(f"tendon{k}_max_um") for k in (1, 2)], dtype=float) / 1e6
+        return lo, hi
+
     def mode(self) -> str:
         names = {v: k for k, v in C.MODES}
         return names.get(self.state["mode"], "?") if self.state is not None else "?"
@@ -294,6 +301,7 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
     p = ls.tool(ls.t)[0]
     t0 = ls.t
     held: list[int] = []
+    contacts: list[list[float]] = []  # (demonstration time s, step index) of each contact step's arrival
 
     def record(t: float) -> None:
         if ls.state is None:
@@ -304,7 +312,7 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
         tr.quat.append(quat)
         tr.ref_m.append(np.array(ls.state["ref_um"], dtype=float) / 1e6)
 
-    for st in task.sim_steps:
+    for i_step, st in enumerate(task.sim_steps):
         goal = step_target(task, scene, st)
         for b in held:
             if b not in st.buttons:
@@ -315,6 +323,8 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
         path, t_end = min_jerk(np.asarray(p), goal, ls.t, st.speed)
         ls.follow(path, DOWN)
         ls.advance(t_end - ls.t + (0.05 if st.contact else 0.0), record, task.rate_hz)
+        if st.contact:
+            contacts.append([t_end - t0, float(i_step)])
         p = goal
         if st.hold_s:
             ls.advance(st.hold_s, record, task.rate_hz)
@@ -328,8 +338,32 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
     q = np.array(tr.quat)
     q *= np.where(np.sum(q * q[:1], axis=1) < 0, -1.0, 1.0)[:, None]  # one hemisphere
     return Demo(
-        np.array(tr.t), np.array(tr.pos), q, np.array(tr.ref_m), source, name=f"{task.name}-lockstep", meta={"seed": seed}
+        np.array(tr.t),
+        np.array(tr.pos),
+        q,
+        np.array(tr.ref_m),
+        source,
+        name=f"{task.name}-lockstep",
+        meta={"seed": seed, "contacts": contacts},
     )
+
+
+def contact_error_m(task: Task, demo: Demo, scene: Scene, trace: Trace, speed: float) -> float:
+    """How far the executed tool point was from where the demonstrator's contact steps put it
+    in this scene, at the plan times of the demonstration's contacts (the largest of them;
+    NaN where the run ended before a contact): the transport's accuracy where it matters,
+    whatever the physics made of it."""
+    if not trace.t:
+        return math.nan
+    t = np.array(trace.t)
+    errs = []
+    for t_demo, i in demo.meta.get("contacts", []):
+        tau = t_demo / speed
+        if tau > t[-1]:
+            return math.nan
+        k = int(np.argmin(np.abs(t - tau)))
+        errs.append(float(np.linalg.norm(trace.pos[k] - step_target(task, scene, task.sim_steps[int(i)]))))
+    return max(errs) if errs else math.nan
 
 
 # ---- run -------------------------------------------------------------------------------------
@@ -366,17 +400,18 @@ ENDS = ("SERVO_FAULT", "BUS_TIMEOUT", "REF_TIMEOUT", "HOST_TIMEOUT")
 
 def execute(
     ls: Lockstep,
-    plan_fn: Callable[[list[Keypoint]], tuple[Result | None, str]],
+    plan_fn: Callable[[list[Keypoint], tuple[np.ndarray, np.ndarray]], tuple[Result | None, str]],
     perceive: Callable[[list[Keypoint]], list[Keypoint]] | None = None,
     settle_s: float = 1.0,
 ) -> Execution:
-    """Look, plan (`plan_fn(targets)` -> (plan, "") or (None, why it was refused)), approach,
-    enter RUN, stream the plan at the task's rate, hold, let the world settle, judge."""
+    """Look, plan (`plan_fn(targets, the board's tendon limits)` -> (plan, "") or (None, why
+    it was refused)), approach, enter RUN, stream the plan at the task's rate, hold, let the
+    world settle, judge."""
     ls.connect()
     targets = ls.look_and_detect()
     if perceive is not None:
         targets = perceive(targets)
-    res, refused = plan_fn(targets)
+    res, refused = plan_fn(targets, ls.tendon_limits())
     tr = Trace()
     if res is None:
         return Execution(judges.Outcome(False, 0.0, f"refused: {refused}"), targets, None, tr, sim_s=ls.t)
@@ -421,23 +456,17 @@ def execute(
     return Execution(out, targets, res, tr, ended, sim_s=ls.t)
 
 
-def plan_for(task: Task, demos: list[Demo], speed: float | None = None, opts_override: dict | None = None):
-    """run.py's transport and preflight as a `plan_fn` for `execute`, with the transport's
-    options overridden (the evaluation's variants)."""
+def plan_for(task: Task, demos: list[Demo], speed: float | None = None, options: dict | None = None):
+    """run.py's transport and preflight as a `plan_fn` for `execute`; `options` replace the
+    task's transport options (the evaluation's variants)."""
 
-    def fn(targets: list[Keypoint]) -> tuple[Result | None, str]:
-        t = task if not opts_override else _with(task, opts_override)
-        lim = (np.full(2, -0.2), np.full(2, 0.2))
+    def fn(targets: list[Keypoint], limits: tuple[np.ndarray, np.ndarray]) -> tuple[Result | None, str]:
         try:
-            _demo, res, rep, _ms = run_plan(t, demos, targets, speed, PANDA, lim)
-        except Exception as e:  # a transport that refuses is a trial's result, said as such
+            _demo, res, rep, _ms = run_plan(task, demos, targets, speed, PANDA, limits, options)
+        except SessionError as e:  # a transport that refuses is a trial's result, said as such
             return None, str(e)
         if not rep.ok:
-            return None, "preflight: " + rep.summary().splitlines()[0]
+            return None, "preflight: " + "; ".join(f.message for f in rep.failures)
         return res, ""
 
     return fn
-
-
-def _with(task: Task, changes: dict) -> Task:
-    return dataclasses.replace(task, **changes)

@@ -111,6 +111,9 @@ class Options:
     # averaged): two tags whose nearest demonstration point is the same sample (a path
     # between two walls) would otherwise ask the GP for two values at one place
     merge_m: float = 0.01
+    # the GP on the residual (the method); False: the linear part alone (an ablation of the
+    # evaluation: the GP is still fitted, for the uncertainty preflight reads)
+    residual: bool = True
 
 
 @dataclass
@@ -309,6 +312,8 @@ def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) 
 
     g = lin(demo.pos)
     psi, Jpsi, sigma = model.predict(g, jacobian=True, std=True)
+    if not opts.residual:
+        psi, Jpsi = np.zeros_like(psi), np.zeros_like(Jpsi)
     pos = g + psi
     t2 = time.perf_counter()
 

@@ -1,0 +1,84 @@
+"""`hybridctl eval`: the paper's protocols on the physics rig in lockstep simulated time."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import click
+
+from .errors import errors_as_click
+
+
+def _eval_types():
+    from ..eval import EvalError
+    from ..task import TaskError
+    from ..transport.core import TransportError
+
+    return (EvalError, TaskError, TransportError)
+
+
+@click.command("eval")
+@click.option(
+    "--protocol",
+    "protocols",
+    multiple=True,
+    default=("stack",),
+    show_default=True,
+    help="stack, pull, dynamic_grasp, noise, narrow, payload, seed (repeat for several)",
+)
+@click.option("--trials", type=click.IntRange(1, 10000), default=None, help="trials per protocol (default: the paper's)")
+@click.option(
+    "--variant",
+    "variants",
+    multiple=True,
+    help="paper, default, task, linear-only, rigid-tool, replay (repeat; default: all but task)",
+)
+@click.option(
+    "--scenes", "scenes_file", type=click.Path(dir_okay=False), help="a JSON list of scenes to run instead of sampled ones"
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="the scene sampling's seed")
+@click.option("-o", "--out", default="eval-results.jsonl", show_default=True, type=click.Path(dir_okay=False))
+@click.option("--workers", type=click.IntRange(0, 256), default=0, help="worker processes (0: one per core)")
+@click.option(
+    "--ray", "ray_address", default=None, metavar="ADDRESS", help="run the trials on a Ray cluster ('local': start one here)"
+)
+@errors_as_click(_eval_types)
+def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, ray_address):
+    """Run the paper's experiments in the physics rig and print them beside the paper's figures.
+
+    Each trial is taught (once per task), transported and executed in lockstep simulated
+    time: the firmware, the host, the camera and the physics on one clock, so the same
+    seed gives the same results file. Records go to OUT as JSON lines; a sweep that is
+    interrupted resumes from them."""
+    from .. import eval as ev
+
+    unknown = [p for p in protocols if p not in ev.PROTOCOLS]
+    if unknown:
+        raise click.BadParameter(f"{', '.join(unknown)}: one of {', '.join(ev.PROTOCOLS)}", param_hint="--protocol")
+    if scenes_file and len(protocols) != 1:
+        raise click.BadParameter("--scenes gives the scenes of one protocol: name one --protocol", param_hint="--scenes")
+    if scenes_file and not os.path.exists(scenes_file):
+        raise click.BadParameter(f"{scenes_file} does not exist", param_hint="--scenes")
+    variants = variants or ev.DEFAULT_VARIANTS
+    bad = [v for v in variants if v not in ev.VARIANTS]
+    if bad:
+        raise click.BadParameter(f"{', '.join(bad)}: one of {', '.join(ev.VARIANTS)}", param_hint="--variant")
+    all_trials = []
+    for p in protocols:
+        all_trials += ev.trials_for(p, trials, seed, scenes_file)
+    click.echo(
+        f"eval: {', '.join(protocols)}: {len(all_trials)} trial(s) x {len(variants)} variant(s) "
+        f"({', '.join(variants)}) -> {out}; teaching each task once first",
+        err=True,
+    )
+
+    def progress(done: int, total: int, ok: int, left_s: float) -> None:
+        bar = "#" * int(30 * done / total)
+        sys.stderr.write(f"\r[{bar:<30s}] {done}/{total} trials, {ok} succeeded, ~{left_s / 60:4.1f} min left ")
+        sys.stderr.flush()
+        if done == total:
+            sys.stderr.write("\n")
+
+    recs = ev.run(all_trials, variants, out, workers=workers, ray_address=ray_address, progress=progress)
+    click.echo(ev.table(recs))

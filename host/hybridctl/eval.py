@@ -1,0 +1,432 @@
+"""The evaluation (issue 16): the paper's protocols in the physics rig, on lockstep
+simulated time (sim/lockstep.py), side by side with the paper's figures.
+
+A protocol is a set of trials: a task, a scene (where each tag's object stands), a seed and
+what the trial changes (the object's size or mass, noise added to the perceived position,
+the execution speed). Each trial runs under each variant: a set of transport options (the
+paper's, this project's default, the task file's) or an ablation (the GP's residual off, a
+rigid tool instead of the soft arm, the demonstration replayed untransported). The
+demonstration is taught once per task, in lockstep, by the task's virtual demonstrator in
+its demonstration scene.
+
+Every trial's record is a line of JSON (`run` appends it as it finishes, so an interrupted
+sweep resumes; at the end the file is rewritten in trial order, so the same seed gives the
+same file, bit for bit). Trials run in worker processes (one per core by default) or on a
+Ray cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .sim import lockstep as ls
+from .sim.scene import Scene, demo_scene, random_scene
+from .task import Task
+from .task import load as load_task
+from .transport.core import Demo, Keypoint
+
+# ---- variants ----------------------------------------------------------------------------
+
+# transport options (transport.core.Options fields) and ablations, by name
+VARIANTS: dict[str, dict[str, Any]] = {
+    # the method as the platform's authors ran it: a translation, offsets kept in the world frame
+    "paper": {"options": {"linear": "translation", "offset_frame": "world"}},
+    # this project's transport defaults (transport.core.Options)
+    "default": {"options": {"linear": "auto", "offset_frame": "linear"}},
+    # what the task file says
+    "task": {"options": {}},
+    # ablations, on the task's options: the linear part alone, a rigid tool, no transport
+    "linear-only": {"options": {"residual": False}},
+    "rigid-tool": {"options": {}, "rigid_tool": True},
+    "replay": {"options": {}, "replay": True},
+}
+DEFAULT_VARIANTS = ("paper", "default", "linear-only", "rigid-tool", "replay")
+
+
+# ---- protocols -----------------------------------------------------------------------------
+
+
+@dataclass
+class Trial:
+    protocol: str
+    trial: int
+    seed: int
+    task: str
+    scene: dict[int, list[float]]  # tag id -> x, y, yaw (deg)
+    extra: dict[str, float] = field(default_factory=dict)  # diameter_m, mass_kg, noise_m, direction_deg, speed
+
+    def key(self, variant: str) -> tuple[str, int, int, str]:
+        return (self.protocol, self.trial, self.seed, variant)
+
+
+@dataclass
+class Protocol:
+    name: str
+    task: str
+    trials: int
+    paper: str  # the paper's figure, in words
+    paper_rate: float | None  # its success rate where it gives one
+    scenes: Callable[[Task, int, np.random.Generator], list[Trial]]
+    blocked: str = ""  # why it cannot run here, if it cannot
+
+
+def _scene_dict(s: Scene) -> dict[int, list[float]]:
+    return {int(k): [round(float(v), 6) for v in o] for k, o in s.objects.items()}
+
+
+def _stack(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
+    """Half the configurations with the cups in the demonstration's order (the large cup on
+    the same side of the small one), half swapped (paper: 10 + 10)."""
+    small, large = task.tag_by_name("small_cup").tag_id, task.tag_by_name("large_cup").tag_id
+    demo = demo_scene(task).objects
+    side = np.sign(demo[large][1] - demo[small][1])
+    out = []
+    for i in range(n):
+        s = random_scene(task, rng)
+        want = side if i < (n + 1) // 2 else -side
+        if np.sign(s.objects[large][1] - s.objects[small][1]) != want:
+            s.objects[large], s.objects[small] = s.objects[small].copy(), s.objects[large].copy()
+        out.append(Trial("stack", i, 0, task.name, _scene_dict(s), {"swapped": float(want != side)}))
+    return out
+
+
+def _pull(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
+    """Random start and goal pairs with the pull's direction kept: the goal on the side of
+    the object it was demonstrated on (the paper pulls left to right)."""
+    obj, goal = task.tag_by_name("object").tag_id, task.tag_by_name("goal").tag_id
+    demo = demo_scene(task).objects
+    side = np.sign(demo[goal][1] - demo[obj][1])
+    out = []
+    for i in range(n):
+        s = random_scene(task, rng)
+        if np.sign(s.objects[goal][1] - s.objects[obj][1]) != side:
+            s.objects[goal], s.objects[obj] = s.objects[obj].copy(), s.objects[goal].copy()
+        out.append(Trial("pull", i, 0, task.name, _scene_dict(s)))
+    return out
+
+
+def _random(protocol: str) -> Callable[[Task, int, np.random.Generator], list[Trial]]:
+    def scenes(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
+        return [Trial(protocol, i, 0, task.name, _scene_dict(random_scene(task, rng))) for i in range(n)]
+
+    return scenes
+
+
+def _grid(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
+    """A k x k grid over the task's random box (paper: 3 x 3 at speed 1.5); n trials of it."""
+    k = max(1, round(math.sqrt(n)))
+    lo, hi = np.asarray(task.sim_random_low), np.asarray(task.sim_random_high)
+    tid = next(iter(task.tags))
+    out = []
+    for i in range(n):
+        a, b = divmod(i % (k * k), k)
+        x = lo[0] + (hi[0] - lo[0]) * (a + 0.5) / k
+        y = lo[1] + (hi[1] - lo[1]) * (b + 0.5) / k
+        out.append(Trial("dynamic_grasp", i, 0, task.name, {tid: [round(x, 6), round(y, 6), 0.0]}, {"speed": 1.5}))
+    return out
+
+
+def _noise(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
+    """The grasp with 5, 10 and 15 cm added to the perceived object position, each in n
+    random directions (paper: 10), the object where it was demonstrated."""
+    s = _scene_dict(demo_scene(task))
+    out: list[Trial] = []
+    for m in (0.05, 0.10, 0.15):
+        for _ in range(n):
+            d = float(rng.uniform(0.0, 360.0))
+            out.append(Trial("noise", len(out), 0, task.name, s, {"noise_m": m, "direction_deg": round(d, 3)}))
+    return out
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    p.name: p
+    for p in (
+        Protocol("stack", "stack", 20, "19/20 (10 in the demonstration's order, 10 swapped)", 19 / 20, _stack),
+        Protocol("pull", "pull", 15, "15/15 (random start and goal, pulled left to right)", 1.0, _pull),
+        Protocol("dynamic_grasp", "dynamic_grasp", 9, "9/9 (3 x 3 grid, speed 1.5)", 1.0, _grid),
+        Protocol("noise", "dynamic_grasp", 10, "100 % within 5 cm of perception error", None, _noise),
+        Protocol(
+            "narrow",
+            "narrow",
+            4,
+            "4/4 (two wall poses; cylinders of 6.5, 7.0, 7.5 cm at the first, 7.0 at the second)",
+            1.0,
+            _random("narrow"),
+            blocked="the narrow task has no [sim] objects (its walls are tags; the cylinder to take through has no "
+            "model): give its walls and cylinder in tasks/narrow.toml [sim] objects",
+        ),
+        Protocol(
+            "payload",
+            "dynamic_grasp",
+            10,
+            "the payload heat map: diameters 6.5-8.0 cm x masses 75-300 g, pick and place scored 1 / 0.5 / 0",
+            None,
+            _random("payload"),
+            blocked="there is no pick-and-place task with a goal for the physics rig yet (the seed heat_map_skill's): "
+            "add tasks/pick_place.toml with [sim] objects and outcome = pick_and_place",
+        ),
+        Protocol(
+            "seed",
+            "stack",
+            0,
+            "the platform's own recordings transported to their recorded targets",
+            None,
+            _random("seed"),
+            blocked="the seed recordings' tool point is the Franka flange with the arm tilted (stack_two grasps with "
+            "the flange 6 cm above the table, the tool axis 68 deg from vertical, ~80 mm of tendon): the physics "
+            "rig's arm does not reproduce that grasp yet (issue 15)",
+        ),
+    )
+}
+
+
+def trials_for(protocol: str, n: int | None = None, seed: int = 0, scenes_file: str | None = None) -> list[Trial]:
+    """The protocol's trials: sampled from `seed`, or the scenes of a JSON file (a list of
+    {tag id or name: [x, y, yaw]} objects, or of {"scene": ..., "extra": {...}})."""
+    p = PROTOCOLS[protocol]
+    if p.blocked:
+        raise EvalError(f"protocol {protocol!r} cannot run here: {p.blocked}")
+    task = load_task(p.task)
+    if scenes_file:
+        return _scenes_from_file(p, task, scenes_file, seed)
+    rng = np.random.default_rng(seed)
+    out = p.scenes(task, n if n is not None else p.trials, rng)
+    for t in out:
+        t.seed = seed
+    return out
+
+
+def _scenes_from_file(p: Protocol, task: Task, path: str, seed: int) -> list[Trial]:
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, ValueError) as e:
+        raise EvalError(f"--scenes {path}: {e}") from None
+    if not isinstance(data, list) or not data:
+        raise EvalError(f"--scenes {path}: expected a JSON list of scenes, each {{tag: [x, y, yaw_deg]}}")
+    out = []
+    for i, item in enumerate(data):
+        sc = item.get("scene", item) if isinstance(item, dict) else None
+        extra = item.get("extra", {}) if isinstance(item, dict) and "scene" in item else {}
+        if not isinstance(sc, dict):
+            raise EvalError(f"--scenes {path}: scene {i} is not an object of tag -> [x, y, yaw_deg]")
+        scene: dict[int, list[float]] = {}
+        for k, v in sc.items():
+            try:
+                tid = int(k)
+            except ValueError:
+                try:
+                    tid = task.tag_by_name(k).tag_id
+                except Exception:
+                    raise EvalError(f"--scenes {path}: scene {i}: no tag {k!r} in task {task.name!r}") from None
+            if tid not in task.tags:
+                raise EvalError(f"--scenes {path}: scene {i}: tag {tid} is not one of task {task.name!r}'s {sorted(task.tags)}")
+            if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)):
+                raise EvalError(f"--scenes {path}: scene {i}, tag {k}: expected [x, y, yaw_deg] as numbers, got {v!r}")
+            scene[tid] = [float(x) for x in v]
+        if set(scene) != set(task.tags):
+            raise EvalError(
+                f"--scenes {path}: scene {i} places tags {sorted(scene)}; task {task.name!r} needs {sorted(task.tags)}"
+            )
+        out.append(Trial(p.name, i, seed, task.name, scene, {k: float(v) for k, v in extra.items()}))
+    return out
+
+
+class EvalError(ValueError):
+    pass
+
+
+# ---- one trial -------------------------------------------------------------------------------
+
+_DEMOS: dict[str, Demo] = {}
+
+
+def taught(task_name: str) -> Demo:
+    """The task's demonstration, taught once per process in lockstep (deterministic)."""
+    if task_name not in _DEMOS:
+        task = load_task(task_name)
+        _DEMOS[task_name] = ls.teach(task, demo_scene(task))
+    return _DEMOS[task_name]
+
+
+def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None) -> dict[str, Any]:
+    """One trial under one variant, in lockstep: its record (no wall-clock figure in it: the
+    same trial gives the same record)."""
+    task = load_task(trial.task)
+    v = VARIANTS[variant]
+    demo = (demos or {}).get(trial.task) or taught(trial.task)
+    scene = Scene({k: np.array(o, dtype=float) for k, o in trial.scene.items()}, task.sizes)
+    speed = trial.extra.get("speed")
+    world = ls.Lockstep(task, scene, seed=trial.seed * 1000 + trial.trial, rigid_tool=bool(v.get("rigid_tool")))
+
+    perceive: Callable[[list[Keypoint]], list[Keypoint]] | None = None
+    if v.get("replay"):
+        # untransported: the demonstration's own source keypoints as the targets (an identity map)
+        perceive = lambda _kps: list(demo.source)  # noqa: E731
+    elif "noise_m" in trial.extra:
+        m, d = trial.extra["noise_m"], math.radians(trial.extra["direction_deg"])
+        shift = np.array([m * math.cos(d), m * math.sin(d), 0.0])
+        perceive = lambda kps: [Keypoint(k.tag_id, k.position + shift, k.orientation_xyzw, k.name) for k in kps]  # noqa: E731
+    ex = ls.execute(world, ls.plan_for(task, [demo], speed, v["options"]), perceive)
+    rec: dict[str, Any] = {
+        "protocol": trial.protocol,
+        "trial": trial.trial,
+        "seed": trial.seed,
+        "variant": variant,
+        "task": trial.task,
+        "score": float(ex.outcome.score),
+        "success": bool(ex.outcome.ok),
+        "reason": ex.outcome.reason,
+        "scene": {str(k): v2 for k, v2 in sorted(trial.scene.items())},
+        **trial.extra,
+        "sim_s": round(ex.sim_s, 3),
+    }
+    err = ls.contact_error_m(task, demo, scene, ex.trace, speed or task.speed)
+    rec["contact_mm"] = None if math.isnan(err) else round(err * 1000, 2)
+    return rec
+
+
+# ---- a sweep -------------------------------------------------------------------------------
+
+
+def _key(rec: dict) -> tuple[str, int, int, str]:
+    return (rec["protocol"], int(rec["trial"]), int(rec["seed"]), rec["variant"])
+
+
+def read_results(path: str) -> list[dict]:
+    """The records of a results file; a line cut by an interrupted write is dropped."""
+    out: list[dict] = []
+    if not os.path.exists(path):
+        return out
+    with open(path) as f:
+        for line in f:
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(rec, dict) and all(k in rec for k in ("protocol", "trial", "seed", "variant")):
+                out.append(rec)
+    return out
+
+
+def _work(args: tuple[Trial, str, dict[str, Demo]]) -> dict:
+    trial, variant, demos = args
+    return run_trial(trial, variant, demos)
+
+
+def _worker_init() -> None:
+    from .loop import child_helper_priority
+
+    child_helper_priority()
+
+
+def run(
+    trials: list[Trial],
+    variants: Iterable[str],
+    out: str,
+    workers: int = 0,
+    ray_address: str | None = None,
+    progress: Callable[[int, int, int, float], None] | None = None,
+) -> list[dict]:
+    """Run every (trial, variant) not already in `out`; append each record as it finishes;
+    rewrite the file in trial order at the end. progress(done, total, successes, s left)."""
+    variants = list(variants)
+    for v in variants:
+        if v not in VARIANTS:
+            raise EvalError(f"unknown variant {v!r}: one of {', '.join(VARIANTS)}")
+    done = {_key(r): r for r in read_results(out)}
+    todo = [(t, v) for t in trials for v in variants if t.key(v) not in done]
+    total = len(trials) * len(variants)
+    ok = sum(1 for r in done.values() if r["success"])
+    n = total - len(todo)
+    demos = {name: taught(name) for name in sorted({t.task for t, _ in todo})}
+    t0 = time.perf_counter()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "a") as f:
+        for i, rec in enumerate(_results(todo, demos, workers, ray_address)):
+            f.write(json.dumps(rec, sort_keys=True) + "\n")
+            f.flush()
+            done[_key(rec)] = rec
+            n += 1
+            ok += bool(rec["success"])
+            if progress is not None:
+                rate = (time.perf_counter() - t0) / (i + 1)
+                progress(n, total, ok, rate * (len(todo) - i - 1))
+    recs = sorted(done.values(), key=_key)
+    tmp = out + ".tmp"
+    with open(tmp, "w") as f:
+        for r in recs:
+            f.write(json.dumps(r, sort_keys=True) + "\n")
+    os.replace(tmp, out)
+    wanted = {t.key(v) for t in trials for v in variants}
+    return [r for r in recs if _key(r) in wanted]
+
+
+def _results(todo: list[tuple[Trial, str]], demos: dict[str, Demo], workers: int, ray_address: str | None) -> Iterator[dict]:
+    jobs = [(t, v, demos) for t, v in todo]
+    if not jobs:
+        return
+    if ray_address:
+        yield from _ray_results(jobs, ray_address)
+        return
+    n = workers or (os.cpu_count() or 1)
+    if n <= 1 or len(jobs) == 1:
+        for j in jobs:
+            yield _work(j)
+        return
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # a clean interpreter each: no threads or locks inherited
+    with ctx.Pool(min(n, len(jobs)), initializer=_worker_init) as pool:
+        yield from pool.imap_unordered(_work, jobs)
+
+
+def _ray_results(jobs: list, address: str) -> Iterator[dict]:
+    try:
+        import ray
+    except ImportError:
+        raise EvalError("--ray needs Ray: pip install 'hybridctl[ray]' (or pip install ray)") from None
+    ray.init(address=address if address != "local" else None, include_dashboard=False, ignore_reinit_error=True)
+    remote = ray.remote(_work)
+    pending = [remote.remote(j) for j in jobs]
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(ready[0])
+
+
+# ---- the table ------------------------------------------------------------------------------
+
+
+def table(records: list[dict]) -> str:
+    """Per protocol and variant: successes, mean score, beside the paper's figure."""
+    rows: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        rows.setdefault((r["protocol"], r["variant"]), []).append(r)
+    lines = [f"{'protocol':14s} {'variant':12s} {'success':>9s} {'score':>6s} {'refused':>7s} {'contact mm':>10s}  paper"]
+    for (proto, var), rs in sorted(rows.items()):
+        k = sum(1 for r in rs if r["success"])
+        score = sum(r["score"] for r in rs) / len(rs)
+        refused = sum(1 for r in rs if r["reason"].startswith("refused"))
+        errs = [r["contact_mm"] for r in rs if r.get("contact_mm") is not None]
+        err = f"{np.median(errs):10.1f}" if errs else f"{'-':>10s}"
+        paper = PROTOCOLS[proto].paper if proto in PROTOCOLS else ""
+        lines.append(f"{proto:14s} {var:12s} {k:>4d}/{len(rs):<4d} {score:6.2f} {refused:7d} {err}  {paper}")
+    lines.append("(contact mm: the median over executed trials of the largest distance of the tool from a contact point)")
+    reasons: dict[str, int] = {}
+    for r in records:
+        if not r["success"]:
+            why = r["reason"].split(":")[0][:70]
+            reasons[why] = reasons.get(why, 0) + 1
+    if reasons:
+        lines.append("why trials failed (count):")
+        for why, c in sorted(reasons.items(), key=lambda x: -x[1])[:8]:
+            lines.append(f"  {c:4d}  {why}")
+    return "\n".join(lines)

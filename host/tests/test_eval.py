@@ -1,0 +1,101 @@
+"""`hybridctl eval` (issue 16): the protocols' scenes, the results file (resumed, rewritten
+in trial order, the same bit for bit whichever worker ran a trial), and a short sweep on
+the physics rig in lockstep simulated time."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("mujoco")
+
+from hybridctl import eval as ev  # noqa: E402
+from hybridctl.cli import cli  # noqa: E402
+from hybridctl.task import load  # noqa: E402
+
+REQUIRED = ("protocol", "trial", "seed", "variant", "score", "success", "reason", "scene")
+
+
+def test_the_stacking_protocol_has_half_its_scenes_in_the_demonstrations_order_and_half_swapped():
+    trials = ev.trials_for("stack", seed=3)
+    assert len(trials) == 20
+    task = load("stack")
+    small, large = task.tag_by_name("small_cup").tag_id, task.tag_by_name("large_cup").tag_id
+    order = [np.sign(t.scene[large][1] - t.scene[small][1]) for t in trials]
+    assert order[:10] == [1.0] * 10 and order[10:] == [-1.0] * 10  # the demonstration has the large cup at +y
+    assert [t.extra["swapped"] for t in trials] == [0.0] * 10 + [1.0] * 10
+    assert ev.trials_for("stack", seed=3)[5].scene == trials[5].scene  # the seed fixes the scenes
+    assert ev.trials_for("stack", seed=4)[5].scene != trials[5].scene
+
+
+def test_the_other_protocols_scenes():
+    pull = ev.trials_for("pull", seed=1)
+    assert len(pull) == 15 and all(t.scene[0][1] > t.scene[14][1] for t in pull)  # pulled towards +y, as taught
+    grid = ev.trials_for("dynamic_grasp")
+    assert len(grid) == 9 and len({tuple(t.scene[14][:2]) for t in grid}) == 9 and all(t.extra["speed"] == 1.5 for t in grid)
+    noise = ev.trials_for("noise", 4)
+    assert sorted({t.extra["noise_m"] for t in noise}) == [0.05, 0.10, 0.15] and len(noise) == 12
+    for name in ("narrow", "payload", "seed"):
+        with pytest.raises(ev.EvalError, match=f"protocol {name!r} cannot run here: "):
+            ev.trials_for(name)
+
+
+def test_scenes_from_a_file_are_checked_at_the_door(tmp_path):
+    good = tmp_path / "s.json"
+    good.write_text(
+        json.dumps([{"goal": [0.45, 0.2, 0.0], "object": [0.5, -0.1, 10.0]}, {"0": [0.4, 0.1, 0], "14": [0.5, -0.2, 0]}])
+    )
+    trials = ev.trials_for("pull", scenes_file=str(good))
+    assert [t.scene for t in trials] == [{0: [0.45, 0.2, 0.0], 14: [0.5, -0.1, 10.0]}, {0: [0.4, 0.1, 0.0], 14: [0.5, -0.2, 0.0]}]
+    for text, why in (
+        ("{}", "expected a JSON list of scenes"),
+        ('[{"goal": [0.4, 0.1, 0]}]', r"places tags \[0\]; task 'pull' needs \[0, 14\]"),
+        ('[{"cup": [0.4, 0.1, 0], "object": [0.5, 0, 0]}]', "no tag 'cup'"),
+        ('[{"goal": [0.4, "x", 0], "object": [0.5, 0, 0]}]', r"expected \[x, y, yaw_deg\] as numbers"),
+        ("[1, 2", "s.json"),
+    ):
+        good.write_text(text)
+        with pytest.raises(ev.EvalError, match=why):
+            ev.trials_for("pull", scenes_file=str(good))
+
+
+def test_the_command_refuses_what_it_cannot_run(tmp_path):
+    r = CliRunner().invoke(cli, ["eval", "--protocol", "narrow", "-o", str(tmp_path / "r.jsonl")])
+    assert r.exit_code != 0 and "cannot run here: the narrow task has no [sim] objects" in r.output
+    r = CliRunner().invoke(cli, ["eval", "--protocol", "pull", "--variant", "fast", "-o", str(tmp_path / "r.jsonl")])
+    assert r.exit_code != 0 and "fast: one of paper, default, task, linear-only, rigid-tool, replay" in r.output
+    r = CliRunner().invoke(cli, ["eval", "--protocol", "stacking"])
+    assert r.exit_code != 0 and "stacking: one of stack, pull" in r.output
+
+
+def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
+    """One pulling trial under the paper's transport and the untransported replay, on two
+    workers; resumed, nothing runs again; a cut record is run again in this process and
+    comes out the same, byte for byte."""
+    trials = ev.trials_for("pull", 1, seed=2)
+    out = tmp_path / "r.jsonl"
+    recs = ev.run(trials, ["paper", "replay"], str(out), workers=2)
+    text = out.read_text()
+    lines = text.splitlines()
+    assert len(lines) == 2 and [json.loads(x)["variant"] for x in lines] == ["paper", "replay"]
+    for r in recs:
+        assert all(k in r for k in REQUIRED), r
+        assert r["score"] in (0.0, 0.5, 1.0) and r["success"] == (r["score"] == 1.0)
+        assert r["reason"] and r["sim_s"] > 10
+    # the paper's transport takes the tool to the contacts of this scene; the replay, to the
+    # demonstration's (the objects moved): a figure of the transport whatever the physics did
+    by = {r["variant"]: r for r in recs}
+    assert by["paper"]["contact_mm"] is not None and by["paper"]["contact_mm"] < 30, by["paper"]
+    assert by["replay"]["contact_mm"] is None or by["replay"]["contact_mm"] > by["paper"]["contact_mm"]
+    print(ev.table(recs))
+    # resumed: nothing to do, the file as it was
+    ev.run(trials, ["paper", "replay"], str(out), workers=2)
+    assert out.read_text() == text
+    # a line cut by an interrupted write is dropped and its trial run again, here in this
+    # process rather than in a worker: the file comes back the same, byte for byte
+    out.write_text(lines[0] + "\n" + lines[1][:25])
+    ev.run(trials, ["paper", "replay"], str(out), workers=1)
+    assert out.read_text() == text
