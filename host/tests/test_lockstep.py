@@ -79,3 +79,21 @@ def test_the_plan_is_sampled_between_and_beyond_its_samples():
     p, q, k = sample(res, 0.03)
     assert np.allclose(p, [0.015, 0, 0]) and np.allclose(k, [0.0015, 0.003]) and np.allclose(q, [1, 0, 0, 0])
     assert np.allclose(sample(res, 9.0)[0], pos[-1]) and np.allclose(sample(res, -1.0)[0], pos[0])
+
+
+def test_the_plan_sampler_slerps_as_the_geometry_module_does():
+    from types import SimpleNamespace
+
+    from hybridctl.geometry import slerp_at
+
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(6, 4))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    q[2] = q[1] + 1e-5  # a nearly constant segment: the linear branch
+    q[2] /= np.linalg.norm(q[2])
+    res = SimpleNamespace(t=np.arange(6) * 0.02, pos=np.zeros((6, 3)), quat=q, tendon=np.zeros((6, 2)))
+    for tau in (0.005, 0.021, 0.033, 0.079, 0.099):
+        i, u = int(tau // 0.02), (tau % 0.02) / 0.02
+        want = slerp_at(q[i : i + 2], np.array([0]), np.array([u]))[0]
+        got = sample(res, tau)[1]
+        assert min(np.linalg.norm(got - want), np.linalg.norm(got + want)) < 1e-9, (tau, got, want)

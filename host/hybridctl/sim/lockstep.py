@@ -30,6 +30,7 @@ USB-CDC timing (frames cross the link within the board's period).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,7 +41,7 @@ from boardsim import hal as simhal
 from boardsim.core import EmulatedBoard
 from protocol import codec as C
 
-from ..geometry import DOWN, quat_to_matrix, resample_index, slerp_at
+from ..geometry import DOWN, quat_to_matrix
 from ..perception.tags import DetectConfig, TagDetector, keypoints_from_frames
 from ..robot.model import PANDA
 from ..run import plan as run_plan
@@ -381,18 +382,45 @@ class Execution:
     sim_s: float = 0.0
 
 
-def sample(res: Result, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plan at plan time tau: position and tendons interpolated, orientation slerped."""
-    t = res.t - res.t[0]
-    tau = min(max(tau, 0.0), float(t[-1]))
-    ii, uu = resample_index(t, np.array([tau]))
-    i, u = int(ii[0]), float(uu[0])
-    if i >= len(t) - 1:
-        return res.pos[-1], res.quat[-1], res.tendon[-1]
-    pos = res.pos[i] + (res.pos[i + 1] - res.pos[i]) * u
-    ten = res.tendon[i] + (res.tendon[i + 1] - res.tendon[i]) * u
-    q = res.quat[i] if u == 0.0 else slerp_at(res.quat[i : i + 2], np.array([0]), np.array([u]))[0]
-    return pos, q, ten
+class PlanSampler:
+    """The plan at any plan time tau (clamped to it): position and tendons interpolated,
+    orientation slerped; in scalar steps (called for every physics batch, 500 times a
+    simulated second, where numpy's per-call cost on 4-vectors was a sixth of a trial)."""
+
+    def __init__(self, res) -> None:
+        t = np.asarray(res.t, dtype=float)
+        self.t = (t - t[0]).tolist()
+        self.pos = np.asarray(res.pos, dtype=float)
+        self.quat = np.asarray(res.quat, dtype=float)
+        self.ten = np.asarray(res.tendon, dtype=float)
+        self.end = self.t[-1]
+
+    def __call__(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = self.t
+        if tau <= 0.0 or len(t) < 2:
+            return self.pos[0], self.quat[0], self.ten[0]
+        if tau >= self.end:
+            return self.pos[-1], self.quat[-1], self.ten[-1]
+        i = bisect.bisect_right(t, tau) - 1
+        u = (tau - t[i]) / (t[i + 1] - t[i])
+        pos = self.pos[i] + (self.pos[i + 1] - self.pos[i]) * u
+        ten = self.ten[i] + (self.ten[i + 1] - self.ten[i]) * u
+        q0, q1 = self.quat[i], self.quat[i + 1]
+        d = float(q0 @ q1)
+        if d < 0.0:
+            q1, d = -q1, -d
+        if d > 0.9995:  # nearly the same: linear, normalised (the limit of the slerp)
+            q = q0 + (q1 - q0) * u
+            q = q / math.sqrt(float(q @ q))
+        else:
+            th = math.acos(d)
+            q = (math.sin((1.0 - u) * th) * q0 + math.sin(u * th) * q1) / math.sin(th)
+        return pos, q, ten
+
+
+def sample(res, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plan at plan time tau (see PlanSampler)."""
+    return PlanSampler(res)(tau)
 
 
 ENDS = ("SERVO_FAULT", "BUS_TIMEOUT", "REF_TIMEOUT", "HOST_TIMEOUT")
@@ -419,15 +447,16 @@ def execute(
     ls.send_ref(res.tendon[0])
     ls.set_mode("RUN")
     t0 = ls.t
-    end = float(res.t[-1] - res.t[0])
-    ls.tool = lambda t: sample(res, t - t0)[:2]
+    plan = PlanSampler(res)
+    end = plan.end
+    ls.tool = lambda t: plan(t - t0)[:2]
     ended = ""
     seen_events = len(ls.events)
 
     def each(t: float) -> bool:
         nonlocal ended, seen_events
         tau = t - t0
-        ls.send_ref(sample(res, tau)[2])
+        ls.send_ref(plan(tau)[2])
         if ls.state is not None:
             pos, quat = ls.tcp_pose()
             tr.t.append(tau)
@@ -446,7 +475,7 @@ def execute(
 
     ls.advance(end + 1.0, each, ls.task.rate_hz)
     p_end, q_end = ls.tcp_pose()
-    ls.hold(*(sample(res, end)[:2] if not ended else (p_end, q_end)))
+    ls.hold(*(plan(end)[:2] if not ended else (p_end, q_end)))
     if ls.mode() == "RUN":
         ls.set_mode("HOLD")
     ls.advance(settle_s)
