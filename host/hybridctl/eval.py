@@ -27,7 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from .perception.tags import PerceptionError
 from .sim import lockstep as ls
+from .sim.outcomes import Outcome
 from .sim.scene import Scene, demo_scene, random_scene
 from .task import Task
 from .task import load as load_task
@@ -275,7 +277,11 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None) 
         m, d = trial.extra["noise_m"], math.radians(trial.extra["direction_deg"])
         shift = np.array([m * math.cos(d), m * math.sin(d), 0.0])
         perceive = lambda kps: [Keypoint(k.tag_id, k.position + shift, k.orientation_xyzw, k.name) for k in kps]  # noqa: E731
-    ex = ls.execute(world, ls.plan_for(task, [demo], speed, v["options"]), perceive)
+    try:
+        ex = ls.execute(world, ls.plan_for(task, [demo], speed, v["options"]), perceive)
+    except (PerceptionError, ls.LockstepError) as e:
+        # the look that found no usable tag, a board that refused: this trial's result
+        ex = ls.Execution(Outcome(False, 0.0, f"ended: {e}"), [], None, ls.Trace(), str(e), world.t)
     rec: dict[str, Any] = {
         "protocol": trial.protocol,
         "trial": trial.trial,
@@ -394,12 +400,23 @@ def _ray_results(jobs: list, address: str) -> Iterator[dict]:
         import ray
     except ImportError:
         raise EvalError("--ray needs Ray: pip install 'hybridctl[ray]' (or pip install ray)") from None
-    ray.init(address=address if address != "local" else None, include_dashboard=False, ignore_reinit_error=True)
-    remote = ray.remote(_work)
-    pending = [remote.remote(j) for j in jobs]
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(ready[0])
+    local = address == "local"
+    started = not ray.is_initialized()
+    try:
+        ray.init(address=None if local else address, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        raise EvalError(
+            f"--ray {address}: cannot reach the Ray cluster ({e}); start it with `ray start --head`, or use --ray local"
+        ) from None
+    try:
+        remote = ray.remote(_work)
+        pending = [remote.remote(j) for j in jobs]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()  # the instance this call started (a local one stops with it)
 
 
 # ---- the table ------------------------------------------------------------------------------

@@ -73,8 +73,8 @@ def test_the_command_refuses_what_it_cannot_run(tmp_path):
 
 def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
     """One pulling trial under the paper's transport and the untransported replay, on two
-    workers; resumed, nothing runs again; a cut record is run again in this process and
-    comes out the same, byte for byte."""
+    workers; resumed, nothing runs again; a cut record is run again on a local Ray instance
+    and comes out the same, byte for byte."""
     trials = ev.trials_for("pull", 1, seed=2)
     out = tmp_path / "r.jsonl"
     recs = ev.run(trials, ["paper", "replay"], str(out), workers=2)
@@ -94,8 +94,28 @@ def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
     # resumed: nothing to do, the file as it was
     ev.run(trials, ["paper", "replay"], str(out), workers=2)
     assert out.read_text() == text
-    # a line cut by an interrupted write is dropped and its trial run again, here in this
-    # process rather than in a worker: the file comes back the same, byte for byte
+    # a line cut by an interrupted write is dropped and its trial run again, this time on a
+    # local Ray instance (started here, stopped by run): the file comes back the same, byte
+    # for byte (Ray is a dev dependency; `hybridctl[ray]` for users)
+    import ray
+
     out.write_text(lines[0] + "\n" + lines[1][:25])
-    ev.run(trials, ["paper", "replay"], str(out), workers=1)
+    ev.run(trials, ["paper", "replay"], str(out), ray_address="local")
     assert out.read_text() == text
+    assert not ray.is_initialized()
+
+
+def test_a_trial_whose_look_fails_is_a_record_not_the_end_of_the_sweep(monkeypatch, tmp_path):
+    """A sweep once stopped at a tag seen 21 mm below the table in one scene: that trial is a
+    failed record with the reason, and the sweep goes on."""
+    from hybridctl.perception.tags import PerceptionError
+    from hybridctl.sim import lockstep
+
+    def blind(self):
+        raise PerceptionError("tag 0 is seen -21 mm from the table")
+
+    monkeypatch.setattr(lockstep.Lockstep, "look_and_detect", blind)
+    monkeypatch.setitem(ev._DEMOS, "pull", object())  # not reached: the look comes first
+    rec = ev.run_trial(ev.trials_for("pull", 1, seed=5)[0], "paper")
+    assert rec["success"] is False and rec["score"] == 0.0 and rec["reason"] == "ended: tag 0 is seen -21 mm from the table"
+    assert rec["contact_mm"] is None
