@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .perception.tags import PerceptionError
+from .recording import LiveOnly
 from .sim import lockstep as ls
 from .sim.outcomes import Outcome
 from .sim.scene import Scene, demo_scene, random_scene
@@ -259,9 +260,9 @@ def taught(task_name: str) -> Demo:
     return _DEMOS[task_name]
 
 
-def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None) -> dict[str, Any]:
+def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, live=None) -> dict[str, Any]:
     """One trial under one variant, in lockstep: its record (no wall-clock figure in it: the
-    same trial gives the same record)."""
+    same trial gives the same record). `live`: a live view to show it in (live.py)."""
     task = load_task(trial.task)
     v = VARIANTS[variant]
     demo = (demos or {}).get(trial.task) or taught(trial.task)
@@ -277,8 +278,10 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None) 
         m, d = trial.extra["noise_m"], math.radians(trial.extra["direction_deg"])
         shift = np.array([m * math.cos(d), m * math.sin(d), 0.0])
         perceive = lambda kps: [Keypoint(k.tag_id, k.position + shift, k.orientation_xyzw, k.name) for k in kps]  # noqa: E731
+    if live is not None:  # which trial this is, on the live view's /events
+        LiveOnly(live).event(time.time_ns(), kind="trial start", protocol=trial.protocol, trial=trial.trial, variant=variant)
     try:
-        ex = ls.execute(world, ls.plan_for(task, [demo], speed, v["options"]), perceive)
+        ex = ls.execute(world, ls.plan_for(task, [demo], speed, v["options"]), perceive, live=live)
     except (PerceptionError, ls.LockstepError) as e:
         # the look that found no usable tag, a board that refused: this trial's result
         ex = ls.Execution(Outcome(False, 0.0, f"ended: {e}"), [], None, ls.Trace(), str(e), world.t)
@@ -297,6 +300,10 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None) 
     }
     err = ls.contact_error_m(task, demo, scene, ex.trace, speed or task.speed)
     rec["contact_mm"] = None if math.isnan(err) else round(err * 1000, 2)
+    if live is not None:  # the trial's record on the live view's /events
+        LiveOnly(live).event(
+            time.time_ns(), kind="trial", **{k: rec[k] for k in ("protocol", "trial", "variant", "success", "reason")}
+        )
     return rec
 
 
@@ -328,12 +335,6 @@ def _work(args: tuple[Trial, str, dict[str, Demo]]) -> dict:
     return run_trial(trial, variant, demos)
 
 
-def _worker_init() -> None:
-    from .loop import child_helper_priority
-
-    child_helper_priority()
-
-
 def run(
     trials: list[Trial],
     variants: Iterable[str],
@@ -341,9 +342,13 @@ def run(
     workers: int = 0,
     ray_address: str | None = None,
     progress: Callable[[int, int, int, float], None] | None = None,
+    live=None,
 ) -> list[dict]:
     """Run every (trial, variant) not already in `out`; append each record as it finishes;
-    rewrite the file in trial order at the end. progress(done, total, successes, s left)."""
+    rewrite the file in trial order at the end. progress(done, total, successes, s left).
+    With a `live` view the trials run one by one in this process, shown in it."""
+    if live is not None and ray_address:
+        raise EvalError("--live shows the trials of this process: it cannot watch a Ray cluster's (drop --ray or --live)")
     variants = list(variants)
     for v in variants:
         if v not in VARIANTS:
@@ -357,7 +362,10 @@ def run(
     t0 = time.perf_counter()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "a") as f:
-        for i, rec in enumerate(_results(todo, demos, workers, ray_address)):
+        results = (
+            (run_trial(t, v, demos, live) for t, v in todo) if live is not None else _results(todo, demos, workers, ray_address)
+        )
+        for i, rec in enumerate(results):
             f.write(json.dumps(rec, sort_keys=True) + "\n")
             f.flush()
             done[_key(rec)] = rec
@@ -391,7 +399,7 @@ def _results(todo: list[tuple[Trial, str]], demos: dict[str, Demo], workers: int
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # a clean interpreter each: no threads or locks inherited
-    with ctx.Pool(min(n, len(jobs)), initializer=_worker_init) as pool:
+    with ctx.Pool(min(n, len(jobs))) as pool:
         yield from pool.imap_unordered(_work, jobs)
 
 

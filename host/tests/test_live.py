@@ -5,6 +5,7 @@ arrives."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -145,3 +146,33 @@ def test_the_layout_shows_the_topics_the_live_view_serves():
     named = set(re.findall(r'"(/[a-z_/0-9]+)', json.dumps(layout["configById"])))
     served = set(LIVE_TOPICS)
     assert named and {t.split(".")[0] for t in named} <= served, named - served
+
+
+def test_an_evaluation_trial_is_seen_live_and_is_the_same_trial_unseen():
+    """`hybridctl eval --live`: a trial in lockstep shown to a client (the arm and the objects
+    in the scene, the targets, the plan, the tool, the trial's record on /events), and its
+    record is the one the trial gives unwatched (the view only reads)."""
+    from hybridctl import eval as ev
+
+    trial = ev.trials_for("pull", 1, seed=6)[0]
+    v = LiveView("127.0.0.1:0")
+    client = Subscriber(v.url)
+    try:
+        seen = ev.run_trial(trial, "replay", live=v)
+    finally:
+        time.sleep(0.5)  # the last scene and the record reach the client
+        client.close()
+        v.close()
+    topics = {ch["topic"] for ch in client.channels.values()}
+    for t in ("/tool/pose", "/tendon/state", "/tendon/reference", "/events", "/scene", "/keypoints/tag_14"):
+        assert t in topics, sorted(topics)
+    last = client.got["/scene"][-1][2]
+    for entity in (b"soft_arm", b"object", b"goal", b"tool_path", b"plan"):
+        assert entity in last, entity
+    events = [
+        generate_dynamic("std_msgs/msg/String", MSGDEFS["std_msgs/msg/String"])["std_msgs/msg/String"](p).data
+        for *_, p in client.got["/events"]
+    ]
+    trial_events = [json.loads(e) for e in events if '"kind": "trial"' in e]
+    assert trial_events and trial_events[-1]["reason"] == seen["reason"] and trial_events[-1]["variant"] == "replay"
+    assert ev.run_trial(trial, "replay") == seen

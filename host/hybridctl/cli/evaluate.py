@@ -8,6 +8,7 @@ import sys
 import click
 
 from .errors import errors_as_click
+from .rig import _live_option
 
 
 def _eval_types():
@@ -43,8 +44,9 @@ def _eval_types():
 @click.option(
     "--ray", "ray_address", default=None, metavar="ADDRESS", help="run the trials on a Ray cluster ('local': start one here)"
 )
+@_live_option
 @errors_as_click(_eval_types)
-def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, ray_address):
+def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, ray_address, live):
     """Run the paper's experiments in the physics rig and print them beside the paper's figures.
 
     Each trial is taught (once per task), transported and executed in lockstep simulated
@@ -80,5 +82,23 @@ def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, ray_a
         if done == total:
             sys.stderr.write("\n")
 
-    recs = ev.run(all_trials, variants, out, workers=workers, ray_address=ray_address, progress=progress)
+    view = None
+    if live is not None:
+        from ..live import LiveError, LiveView
+
+        if ray_address:
+            raise click.BadParameter("--live watches the trials run here, one by one: drop --ray", param_hint="--live")
+        try:
+            view = LiveView(live)
+        except LiveError as e:
+            raise click.ClickException(str(e)) from None
+        click.echo(
+            f"live view: open Foxglove, 'Open connection', Foxglove WebSocket, {view.url}; the trials run one by one here",
+            err=True,
+        )
+    try:
+        recs = ev.run(all_trials, variants, out, workers=workers, ray_address=ray_address, progress=progress, live=view)
+    finally:
+        if view is not None:
+            view.close()
     click.echo(ev.table(recs))

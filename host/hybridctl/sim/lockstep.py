@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -43,6 +44,7 @@ from protocol import codec as C
 
 from ..geometry import DOWN, quat_to_matrix
 from ..perception.tags import DetectConfig, TagDetector, keypoints_from_frames
+from ..recording import LiveOnly
 from ..robot.model import PANDA
 from ..run import plan as run_plan
 from ..session import SessionError
@@ -53,7 +55,7 @@ from .arm import HOME
 from .camera import SyntheticCamera
 from .coupling import PhysicsBus
 from .physics import PhysicsWorld
-from .physics_rig import WATCH_EVERY_S, LiveScene, world_spec
+from .physics_rig import WATCH_EVERY_S, LiveScene, scene_entities, world_spec
 from .scene import EE_T_CAM, Scene, step_target
 
 BATCH_US = 2000  # physics time per pass: the firmware's period
@@ -431,15 +433,25 @@ def execute(
     plan_fn: Callable[[list[Keypoint], tuple[np.ndarray, np.ndarray]], tuple[Result | None, str]],
     perceive: Callable[[list[Keypoint]], list[Keypoint]] | None = None,
     settle_s: float = 1.0,
+    live=None,
 ) -> Execution:
     """Look, plan (`plan_fn(targets, the board's tendon limits)` -> (plan, "") or (None, why
     it was refused)), approach, enter RUN, stream the plan at the task's rate, hold, let the
-    world settle, judge."""
+    world settle, judge. `live`: a live view (live.py) shown the arm, the objects, the
+    targets, the plan and the tool as the trial goes (stamped with the wall clock: the
+    simulated clock starts again each trial; what it shows changes nothing here)."""
+    rec = _live_recorder(ls, live)
     ls.connect()
     targets = ls.look_and_detect()
     if perceive is not None:
         targets = perceive(targets)
+    if rec is not None:
+        for k in targets:
+            q = k.orientation_xyzw if k.orientation_xyzw is not None else np.array([0.0, 0.0, 0.0, 1.0])
+            rec.keypoint(time.time_ns(), k.tag_id, k.position, q)
     res, refused = plan_fn(targets, ls.tendon_limits())
+    if live is not None and res is not None:
+        live.set_plan(res.pos, res.sigma, ls.task.sigma_contact_m)
     tr = Trace()
     if res is None:
         return Execution(judges.Outcome(False, 0.0, f"refused: {refused}"), targets, None, tr, sim_s=ls.t)
@@ -464,6 +476,11 @@ def execute(
             tr.quat.append(quat)
             tr.ref_m.append(np.array(ls.state["ref_um"], dtype=float) / 1e6)
             tr.len_m.append(np.array(ls.state["len_um"], dtype=float) / 1e6)
+            if rec is not None:
+                t_ns = time.time_ns()
+                rec.pose(t_ns, pos, quat)
+                rec.tendons(t_ns, tr.len_m[-1])
+                rec.reference(t_ns, tr.ref_m[-1])
         new = ls.events[seen_events:]
         seen_events = len(ls.events)
         for e in new:
@@ -483,6 +500,17 @@ def execute(
     if ended:
         out = judges.Outcome(False, 0.0, f"{ended}; {out.reason}")
     return Execution(out, targets, res, tr, ended, sim_s=ls.t)
+
+
+def _live_recorder(ls: Lockstep, live):
+    """A recorder that only mirrors to the live view (recording.LiveOnly), the view shown
+    this world's arm and objects; None without a view."""
+    if live is None:
+        return None
+    live.tag_sizes = dict(ls.task.sizes)
+    live.table_z = float(ls.task.table_z or 0.0)
+    live.world = scene_entities(ls.world)
+    return LiveOnly(live)
 
 
 def plan_for(task: Task, demos: list[Demo], speed: float | None = None, options: dict | None = None):
