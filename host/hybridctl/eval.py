@@ -40,10 +40,12 @@ from .transport.core import Demo, Keypoint
 
 # transport options (transport.core.Options fields) and ablations, by name
 VARIANTS: dict[str, dict[str, Any]] = {
-    # the method as the platform's authors ran it: a translation, offsets kept in the world frame
+    # the method as the platform's authors ran it: a translation, offsets kept in the world
+    # frame (the transport's defaults since this evaluation chose them)
     "paper": {"options": {"linear": "translation", "offset_frame": "world"}},
-    # this project's transport defaults (transport.core.Options)
-    "default": {"options": {"linear": "auto", "offset_frame": "linear"}},
+    # a rotation (a yaw from two keypoints) fitted as the linear part, offsets turned with it
+    # (this project's defaults before)
+    "rotation": {"options": {"linear": "auto", "offset_frame": "linear"}},
     # what the task file says
     "task": {"options": {}},
     # ablations, on the task's options: the linear part alone, a rigid tool, no transport
@@ -51,7 +53,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "rigid-tool": {"options": {}, "rigid_tool": True},
     "replay": {"options": {}, "replay": True},
 }
-DEFAULT_VARIANTS = ("paper", "default", "linear-only", "rigid-tool", "replay")
+DEFAULT_VARIANTS = ("paper", "rotation", "linear-only", "rigid-tool", "replay")
 
 
 # ---- protocols -----------------------------------------------------------------------------

@@ -73,8 +73,8 @@ class Task:
     camera_hz: float = 50.0  # the camera stream during teach and run (tag detections recorded)
     look_pos: np.ndarray = field(default_factory=lambda: np.array([0.45, 0.0, 0.55]))
     table_z: float | None = None  # the table's height in the base frame: tags lie on it (a size check)
-    linear: str = "auto"
-    offset_frame: str = "linear"
+    linear: str = "translation"  # transport.core.Options' defaults: the paper's method
+    offset_frame: str = "world"
     orientation: str = "jacobian"
     keep_z: bool = True
     sigma_contact_m: float = 0.05
@@ -156,8 +156,8 @@ class _Execution(BaseModel):
 
 class _Transport(BaseModel):
     model_config = _STRICT
-    linear: Literal["auto", "rotation", "yaw", "translation"] = "auto"
-    offset_frame: Literal["world", "linear", "tag"] = "linear"
+    linear: Literal["auto", "rotation", "yaw", "translation"] = "translation"
+    offset_frame: Literal["world", "linear", "tag"] = "world"
     orientation: Literal["jacobian", "rigid"] = "jacobian"
     keep_z: bool = True
 

@@ -66,7 +66,7 @@ def test_the_command_refuses_what_it_cannot_run(tmp_path):
     r = CliRunner().invoke(cli, ["eval", "--protocol", "narrow", "-o", str(tmp_path / "r.jsonl")])
     assert r.exit_code != 0 and "cannot run here: the narrow task has no [sim] objects" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "pull", "--variant", "fast", "-o", str(tmp_path / "r.jsonl")])
-    assert r.exit_code != 0 and "fast: one of paper, default, task, linear-only, rigid-tool, replay" in r.output
+    assert r.exit_code != 0 and "fast: one of paper, rotation, task, linear-only, rigid-tool, replay" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "stacking"])
     assert r.exit_code != 0 and "stacking: one of stack, pull" in r.output
 

@@ -141,7 +141,7 @@ def test_rigid_rotation_rotates_positions_and_orientations(seed):
     R = rot(rng.normal(size=3), rng.uniform(0.2, 0.8))
     c = np.mean([k.position for k in demo.source], axis=0)
     p = rng.normal(0, 0.05, 3)
-    res = transport(demo, moved(demo.source, R, p, about=c), Options(keep_z=False, linear="rotation"))
+    res = transport(demo, moved(demo.source, R, p, about=c), Options(keep_z=False, linear="rotation", offset_frame="linear"))
     assert res.linear.mode == "rotation"
     np.testing.assert_allclose(res.demo_pos, (demo.pos - c) @ R.T + c + p, atol=1e-6)
     want = matrix_to_quat(R[None] @ quat_to_matrix(demo.quat))
@@ -290,12 +290,19 @@ def test_npz_needs_a_rate(seed_dir):
 
 @pytest.mark.parametrize("task", SEED_TASKS)
 def test_every_seed_trial_transports_without_fold_over(seed_dir, task):
+    """With a fitted rotation (offsets turned with it, or in the tag's frame) no seed trial
+    folds the map; with the paper's translation (the default) the swapped stacking and the
+    turned walls do, which the transport says in its notes; the keypoints are reproduced
+    either way."""
     demo = load_demo(os.path.join(seed_dir, task, "demo.npz"), rate=20.0)
     kp = os.path.join(seed_dir, task, "keypoints.json")
     for trial in _trials(seed_dir, task):
-        for opts in (Options(), Options(offset_frame="tag")):
+        for opts in (Options(linear="auto", offset_frame="linear"), Options(linear="auto", offset_frame="tag"), Options()):
             res = transport(demo, load_keypoints(kp, trial=trial), opts)
-            assert res.det_min > 0
+            if opts.linear == "auto":
+                assert res.det_min > 0
+            else:
+                assert res.det_min > 0 or any("folds over" in n for n in res.notes), res.notes
             err = np.linalg.norm(res.map(res.source_points) - res.target_points, axis=1)
             assert err.max() <= 1e-3, f"{task} {trial}: keypoint off by {err.max() * 1000:.2f} mm"
 

@@ -24,14 +24,14 @@ PLOT_SUFFIXES = [".png", ".pdf", ".svg", ".jpg", ".jpeg", ".tif", ".tiff", ".web
 @click.option(
     "--linear",
     type=click.Choice(["auto", "rotation", "yaw", "translation"]),
-    default="auto",
+    default="translation",
     show_default=True,
-    help="rigid part: auto = rotation from 3+ non-collinear keypoints, yaw from 2, else translation",
+    help="rigid part: translation (the paper's, the default), or auto = rotation from 3+ non-collinear keypoints, yaw from 2, else translation",
 )
 @click.option(
     "--offset-frame",
     type=click.Choice(["world", "linear", "tag"]),
-    default="linear",
+    default="world",
     show_default=True,
     help="carry the keypoint offset unchanged (world, the paper), turned with the rigid part (linear), "
     "or in the tag's frame (tag, needs orientations)",

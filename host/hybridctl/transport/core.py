@@ -88,13 +88,16 @@ class Demo:
 
 @dataclass
 class Options:
-    linear: LinearMode = "auto"
+    # the defaults are the method as the platform's authors ran it (a translation, offsets
+    # kept in the world frame): `hybridctl eval` found them the more accurate at the
+    # contacts and the less often refused (README, "Evaluate"; BENCHMARKS.md, eval)
+    linear: LinearMode = "translation"
     keep_z: bool = True  # objects stay on the table: no vertical re-targeting (see retarget)
     # how the offset s_i - s~_i is carried to the target: unchanged ("world", the paper),
     # turned by the rotation of the linear part ("linear": a rigid scene motion then moves
     # the path rigidly; the same as "world" for translation-only), or in the tag's own
     # frame ("tag", needs orientations: a rotated object gets a rotated approach)
-    offset_frame: Literal["world", "linear", "tag"] = "linear"
+    offset_frame: Literal["world", "linear", "tag"] = "world"
     # the tool's orientation: turned by the map's Jacobian ("jacobian", the paper), or by
     # the rigid part only ("rigid": for round objects, whose orientation means nothing to
     # the task, where a strongly warped map, e.g. swapped cups, would turn the tool fast)
