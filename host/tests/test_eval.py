@@ -72,10 +72,10 @@ def test_the_command_refuses_what_it_cannot_run(tmp_path):
 
 
 def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
-    """One pulling trial under the paper's transport and the untransported replay, on two
+    """One dynamic grasp (the shortest skill) under the paper's transport and the untransported replay, on two
     workers; resumed, nothing runs again; a cut record is run again on a local Ray instance
     and comes out the same, byte for byte."""
-    trials = ev.trials_for("pull", 1, seed=2)
+    trials = ev.trials_for("dynamic_grasp", 1, seed=2)
     out = tmp_path / "r.jsonl"
     recs = ev.run(trials, ["paper", "replay"], str(out), workers=2)
     text = out.read_text()
@@ -84,7 +84,7 @@ def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
     for r in recs:
         assert all(k in r for k in REQUIRED), r
         assert r["score"] in (0.0, 0.5, 1.0) and r["success"] == (r["score"] == 1.0)
-        assert r["reason"] and r["sim_s"] > 10
+        assert r["reason"] and r["sim_s"] > 3
     # the paper's transport takes the tool to the contacts of this scene; the replay, to the
     # demonstration's (the objects moved): a figure of the transport whatever the physics did
     by = {r["variant"]: r for r in recs}

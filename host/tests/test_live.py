@@ -154,7 +154,7 @@ def test_an_evaluation_trial_is_seen_live_and_is_the_same_trial_unseen():
     record is the one the trial gives unwatched (the view only reads)."""
     from hybridctl import eval as ev
 
-    trial = ev.trials_for("pull", 1, seed=6)[0]
+    trial = ev.trials_for("dynamic_grasp", 1, seed=6)[0]  # the shortest skill
     v = LiveView("127.0.0.1:0")
     client = Subscriber(v.url)
     try:
@@ -167,7 +167,7 @@ def test_an_evaluation_trial_is_seen_live_and_is_the_same_trial_unseen():
     for t in ("/tool/pose", "/tendon/state", "/tendon/reference", "/events", "/scene", "/keypoints/tag_14"):
         assert t in topics, sorted(topics)
     last = client.got["/scene"][-1][2]
-    for entity in (b"soft_arm", b"object", b"goal", b"tool_path", b"plan"):
+    for entity in (b"soft_arm", b"object", b"tool_path", b"plan"):
         assert entity in last, entity
     events = [
         generate_dynamic("std_msgs/msg/String", MSGDEFS["std_msgs/msg/String"])["std_msgs/msg/String"](p).data
