@@ -479,7 +479,8 @@ def execute(
             if rec is not None:
                 t_ns = time.time_ns()
                 rec.pose(t_ns, pos, quat)
-                rec.tendons(t_ns, tr.len_m[-1])
+                f = ls.state.fields
+                rec.tendons(t_ns, tr.len_m[-1], [v * 1e-6 for v in f["vel_um_s"]], f["out"])  # as record_state does
                 rec.reference(t_ns, tr.ref_m[-1])
         new = ls.events[seen_events:]
         seen_events = len(ls.events)
