@@ -126,8 +126,9 @@ def _random(protocol: str) -> Callable[[Task, int, np.random.Generator], list[Tr
 
 
 def _grid(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
-    """A k x k grid over the task's random box (paper: 3 x 3 at speed 1.5); n trials of it."""
-    k = max(1, round(math.sqrt(n)))
+    """The first n cells of the smallest k x k grid over the task's random box that has n
+    (paper: 3 x 3 at speed 1.5)."""
+    k = max(1, math.ceil(math.sqrt(n)))
     lo, hi = np.asarray(task.sim_random_low), np.asarray(task.sim_random_high)
     tid = next(iter(task.tags))
     out = []
@@ -296,7 +297,7 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
         "score": float(ex.outcome.score),
         "success": bool(ex.outcome.ok),
         "reason": ex.outcome.reason,
-        "scene": {str(k): v2 for k, v2 in sorted(trial.scene.items())},
+        "scene": _scene_json(trial.scene),
         **trial.extra,
         "sim_s": round(ex.sim_s, 3),
     }
@@ -310,6 +311,11 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
 
 
 # ---- a sweep -------------------------------------------------------------------------------
+
+
+def _scene_json(scene: dict[int, list[float]]) -> dict[str, list[float]]:
+    """A scene as its record holds it (JSON object keys are strings)."""
+    return {str(k): [float(x) for x in v] for k, v in sorted(scene.items())}
 
 
 def _key(rec: dict) -> tuple[str, int, int, str]:
@@ -356,6 +362,14 @@ def run(
         if v not in VARIANTS:
             raise EvalError(f"unknown variant {v!r}: one of {', '.join(VARIANTS)}")
     done = {_key(r): r for r in read_results(out)}
+    for t in trials:
+        for v in variants:
+            r = done.get(t.key(v))
+            if r is not None and (r.get("scene") != _scene_json(t.scene) or r.get("task") != t.task):
+                raise EvalError(
+                    f"{out} holds trial {t.trial} of {t.protocol!r} (seed {t.seed}, {v}) with another scene or task than this "
+                    "sweep's: it is the results of another sweep (other --scenes?). Write to another -o FILE, or remove it"
+                )
     todo = [(t, v) for t in trials for v in variants if t.key(v) not in done]
     total = len(trials) * len(variants)
     ok = sum(1 for r in done.values() if r["success"])

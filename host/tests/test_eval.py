@@ -94,6 +94,14 @@ def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
     # resumed: nothing to do, the file as it was
     ev.run(trials, ["paper", "replay"], str(out), workers=2)
     assert out.read_text() == text
+    # the file is another sweep's if its scene for a trial is not this one's: refused, kept
+    import dataclasses
+
+    moved = {k: [v[0] + 0.05, v[1], v[2]] for k, v in trials[0].scene.items()}
+    other = [dataclasses.replace(trials[0], scene=moved)]
+    with pytest.raises(ev.EvalError, match="with another scene or task than this sweep's"):
+        ev.run(other, ["paper"], str(out), workers=1)
+    assert out.read_text() == text
     # a line cut by an interrupted write is dropped and its trial run again, this time on a
     # local Ray instance (started here, stopped by run): the file comes back the same, byte
     # for byte (Ray is a dev dependency; `hybridctl[ray]` for users)
