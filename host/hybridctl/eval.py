@@ -17,6 +17,7 @@ Ray cluster.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -118,6 +119,27 @@ def _pull(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
     return out
 
 
+PAYLOAD_DIAMETERS_M = (0.065, 0.070, 0.075, 0.080)
+PAYLOAD_MASSES_KG = (0.075, 0.150, 0.225, 0.300)
+
+
+def _payload(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
+    """Each diameter x mass but the smallest-heaviest pair (15), n pick-and-place trials each
+    from a random pick on the left to a random place on the right (paper: 10)."""
+    obj, goal = task.tag_by_name("object").tag_id, task.tag_by_name("goal").tag_id
+    out: list[Trial] = []
+    for d in PAYLOAD_DIAMETERS_M:
+        for m in PAYLOAD_MASSES_KG:
+            if d == PAYLOAD_DIAMETERS_M[0] and m == PAYLOAD_MASSES_KG[-1]:
+                continue
+            for _ in range(n):
+                s = random_scene(task, rng)
+                if s.objects[obj][1] > s.objects[goal][1]:  # the pick on the left (-y), the place on the right
+                    s.objects[obj], s.objects[goal] = s.objects[goal].copy(), s.objects[obj].copy()
+                out.append(Trial("payload", len(out), 0, task.name, _scene_dict(s), {"diameter_m": d, "mass_kg": m}))
+    return out
+
+
 def _random(protocol: str) -> Callable[[Task, int, np.random.Generator], list[Trial]]:
     def scenes(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
         return [Trial(protocol, i, 0, task.name, _scene_dict(random_scene(task, rng))) for i in range(n)]
@@ -171,13 +193,12 @@ PROTOCOLS: dict[str, Protocol] = {
         ),
         Protocol(
             "payload",
-            "dynamic_grasp",
+            "pick_place",
             10,
-            "the payload heat map: diameters 6.5-8.0 cm x masses 75-300 g, pick and place scored 1 / 0.5 / 0",
+            "the payload heat map: diameters 6.5-8.0 cm x masses 75-300 g (not 6.5 cm at 300 g), pick and place "
+            "scored 1 / 0.5 / 0",
             None,
-            _random("payload"),
-            blocked="there is no pick-and-place task with a goal for the physics rig yet (the seed heat_map_skill's): "
-            "add tasks/pick_place.toml with [sim] objects and outcome = pick_and_place",
+            _payload,
         ),
         Protocol(
             "seed",
@@ -263,10 +284,23 @@ def taught(task_name: str) -> Demo:
     return _DEMOS[task_name]
 
 
+def _task_for(trial: Trial) -> Task:
+    """The trial's task: the example's, with its object's diameter and mass where the trial
+    sets them (the payload protocol)."""
+    task = load_task(trial.task)
+    change: dict[str, Any] = {k: trial.extra[k] for k in ("diameter_m", "mass_kg") if k in trial.extra}
+    if not change:
+        return task
+    tid = task.tag_by_name("object").tag_id
+    objects = {k: dict(o) for k, o in task.sim_objects.items()}
+    objects[tid].update(change)
+    return dataclasses.replace(task, sim_objects=objects)
+
+
 def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, live=None) -> dict[str, Any]:
     """One trial under one variant, in lockstep: its record (no wall-clock figure in it: the
     same trial gives the same record). `live`: a live view to show it in (live.py)."""
-    task = load_task(trial.task)
+    task = _task_for(trial)
     v = VARIANTS[variant]
     demo = (demos or {}).get(trial.task) or taught(trial.task)
     scene = Scene({k: np.array(o, dtype=float) for k, o in trial.scene.items()}, task.sizes)

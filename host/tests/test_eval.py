@@ -38,7 +38,14 @@ def test_the_other_protocols_scenes():
     assert len(grid) == 9 and len({tuple(t.scene[14][:2]) for t in grid}) == 9 and all(t.extra["speed"] == 1.5 for t in grid)
     noise = ev.trials_for("noise", 4)
     assert sorted({t.extra["noise_m"] for t in noise}) == [0.05, 0.10, 0.15] and len(noise) == 12
-    for name in ("narrow", "payload", "seed"):
+    payload = ev.trials_for("payload", 2)
+    combos = {(t.extra["diameter_m"], t.extra["mass_kg"]) for t in payload}
+    assert len(payload) == 30 and len(combos) == 15 and (0.065, 0.3) not in combos
+    assert all(t.scene[14][1] < t.scene[0][1] for t in payload)  # picked on the left, placed on the right
+    task = ev._task_for(payload[-1])
+    assert task.sim_objects[14]["diameter_m"] == 0.08 and task.sim_objects[14]["mass_kg"] == 0.3
+    assert ev._task_for(payload[-1]).sim_objects[0] == load("pick_place").sim_objects[0]  # the goal as it was
+    for name in ("narrow", "seed"):
         with pytest.raises(ev.EvalError, match=f"protocol {name!r} cannot run here: "):
             ev.trials_for(name)
 
