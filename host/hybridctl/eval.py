@@ -335,6 +335,8 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
         **trial.extra,
         "sim_s": round(ex.sim_s, 3),
     }
+    # the executed tool path at 5 Hz, in whole millimetres (for the paths plot)
+    rec["path_mm"] = [[round(float(v) * 1000) for v in p] for p in ex.trace.pos[::10]]
     err = ls.contact_error_m(task, demo, scene, ex.trace, speed or task.speed)
     rec["contact_mm"] = None if math.isnan(err) else round(err * 1000, 2)
     if live is not None:  # the trial's record on the live view's /events
@@ -505,3 +507,83 @@ def table(records: list[dict]) -> str:
         for why, c in sorted(reasons.items(), key=lambda x: -x[1])[:8]:
             lines.append(f"  {c:4d}  {why}")
     return "\n".join(lines)
+
+
+# ---- the paper's plots ------------------------------------------------------------------------
+
+
+def plots(records: list[dict], out_dir: str) -> list[str]:
+    """The paper's figures from the records, one PNG each where there are records for it:
+    the payload heat map (mean score per diameter x mass), the noise plot (each perturbation's
+    direction and size, success or failure), the objects' places coloured by outcome, the
+    executed paths from above. One panel per variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    written: list[str] = []
+    variants = sorted({r["variant"] for r in records})
+
+    def panels(n: int, polar: bool = False):
+        fig = plt.figure(figsize=(4.2 * n, 4.0))
+        axes = [fig.add_subplot(1, n, i + 1, projection="polar" if polar else None) for i in range(n)]
+        return fig, axes
+
+    def save(fig, name: str) -> None:
+        path = os.path.join(out_dir, name)
+        fig.savefig(path, dpi=90, bbox_inches="tight")
+        plt.close(fig)
+        written.append(path)
+
+    pay = [r for r in records if r["protocol"] == "payload"]
+    if pay:
+        fig, axes = panels(len(variants))
+        for ax, v in zip(axes, variants):
+            grid = np.full((len(PAYLOAD_MASSES_KG), len(PAYLOAD_DIAMETERS_M)), np.nan)
+            for i, m in enumerate(PAYLOAD_MASSES_KG):
+                for j, d in enumerate(PAYLOAD_DIAMETERS_M):
+                    sc = [r["score"] for r in pay if r["variant"] == v and r.get("mass_kg") == m and r.get("diameter_m") == d]
+                    if sc:
+                        grid[i, j] = float(np.mean(sc))
+            im = ax.imshow(grid, origin="lower", vmin=0, vmax=1, cmap="RdYlGn")
+            ax.set_xticks(range(len(PAYLOAD_DIAMETERS_M)), [f"{d * 100:.1f}" for d in PAYLOAD_DIAMETERS_M])
+            ax.set_yticks(range(len(PAYLOAD_MASSES_KG)), [f"{m * 1000:.0f}" for m in PAYLOAD_MASSES_KG])
+            ax.set_xlabel("diameter [cm]")
+            ax.set_ylabel("mass [g]")
+            ax.set_title(f"payload: {v}")
+        fig.colorbar(im, ax=axes, shrink=0.8, label="mean score")
+        save(fig, "payload-heatmap.png")
+    noise = [r for r in records if r["protocol"] == "noise"]
+    if noise:
+        fig, axes = panels(len(variants), polar=True)
+        for ax, v in zip(axes, variants):
+            for r in noise:
+                if r["variant"] == v:
+                    ax.scatter(
+                        math.radians(r["direction_deg"]), r["noise_m"] * 100, c="tab:green" if r["success"] else "tab:red", s=25
+                    )
+            ax.set_title(f"noise [cm]: {v}")
+        save(fig, "noise.png")
+    for proto in sorted({r["protocol"] for r in records}):
+        rs = [r for r in records if r["protocol"] == proto]
+        fig, axes = panels(len(variants))
+        for ax, v in zip(axes, variants):
+            for r in rs:
+                if r["variant"] != v:
+                    continue
+                c = "tab:green" if r["success"] else ("tab:orange" if r["score"] > 0 else "tab:red")
+                pts = np.array(list(r["scene"].values()), dtype=float)
+                ax.plot(pts[:, 1], pts[:, 0], "-", color=c, alpha=0.4)
+                ax.scatter(pts[:, 1], pts[:, 0], c=c, s=18)
+                path = np.array(r.get("path_mm") or [], dtype=float) / 1000
+                if len(path):
+                    ax.plot(path[:, 1], path[:, 0], color=c, lw=0.6, alpha=0.5)
+            ax.set_xlabel("y [m]")
+            ax.set_ylabel("x [m]")
+            ax.invert_xaxis()  # seen from above, the robot at the bottom
+            ax.set_aspect("equal")
+            ax.set_title(f"{proto}: {v} (green success, red failure)")
+        save(fig, f"{proto}-places-and-paths.png")
+    return written

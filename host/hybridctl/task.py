@@ -14,7 +14,7 @@
     [preflight]                    # uncertainty limits
     [sim]                          # the simulated rig: scene and the virtual demonstrator's steps
 
-See host/hybridctl/tasks/*.toml for the paper's four skills.
+See host/hybridctl/tasks/*.toml for the paper's skills.
 """
 
 from __future__ import annotations
@@ -292,7 +292,7 @@ def _known_keys(model: type[BaseModel], loc: tuple) -> str:
 
 
 def load(path_or_name: str) -> Task:
-    """A task from a path, or by the name of an example task (stack, pull, dynamic_grasp, narrow)."""
+    """A task from a path, or by the name of an example task (stack, pull, dynamic_grasp, narrow, pick_place)."""
     path = path_or_name
     if not os.path.exists(path):
         cand = os.path.join(TASKS_DIR, path_or_name + ".toml")

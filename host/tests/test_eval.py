@@ -134,3 +134,41 @@ def test_a_trial_whose_look_fails_is_a_record_not_the_end_of_the_sweep(monkeypat
     rec = ev.run_trial(ev.trials_for("pull", 1, seed=5)[0], "paper")
     assert rec["success"] is False and rec["score"] == 0.0 and rec["reason"] == "ended: tag 0 is seen -21 mm from the table"
     assert rec["contact_mm"] is None
+
+
+def test_the_papers_plots_are_drawn_from_the_records(tmp_path):
+    recs = []
+    for i, (d, m) in enumerate([(0.065, 0.075), (0.08, 0.3)]):
+        recs.append(
+            {
+                "protocol": "payload",
+                "trial": i,
+                "seed": 0,
+                "variant": "paper",
+                "score": [1.0, 0.5][i],
+                "success": i == 0,
+                "reason": "",
+                "scene": {"0": [0.5, 0.2, 0.0], "14": [0.5, -0.2, 0.0]},
+                "diameter_m": d,
+                "mass_kg": m,
+                "path_mm": [[500, -200, 100], [500, 200, 100]],
+            }
+        )
+    recs.append(
+        {
+            "protocol": "noise",
+            "trial": 0,
+            "seed": 0,
+            "variant": "paper",
+            "score": 0.0,
+            "success": False,
+            "reason": "",
+            "scene": {"14": [0.48, -0.1, 0.0]},
+            "noise_m": 0.1,
+            "direction_deg": 45.0,
+        }
+    )
+    paths = ev.plots(recs, str(tmp_path / "plots"))
+    names = sorted(p.split("/")[-1] for p in paths)
+    assert names == ["noise-places-and-paths.png", "noise.png", "payload-heatmap.png", "payload-places-and-paths.png"]
+    assert all((tmp_path / "plots" / n).stat().st_size > 5000 for n in names)

@@ -41,12 +41,13 @@ def _eval_types():
 @click.option("--seed", type=int, default=0, show_default=True, help="the scene sampling's seed")
 @click.option("-o", "--out", default="eval-results.jsonl", show_default=True, type=click.Path(dir_okay=False))
 @click.option("--workers", type=click.IntRange(0, 256), default=0, help="worker processes (0: one per core)")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), help="write the paper's plots (PNG) to this folder")
 @click.option(
     "--ray", "ray_address", default=None, metavar="ADDRESS", help="run the trials on a Ray cluster ('local': start one here)"
 )
 @_live_option
 @errors_as_click(_eval_types)
-def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, ray_address, live):
+def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, plots_dir, ray_address, live):
     """Run the paper's experiments in the physics rig and print them beside the paper's figures.
 
     Each trial is taught (once per task), transported and executed in lockstep simulated
@@ -102,3 +103,6 @@ def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, ray_a
         if view is not None:
             view.close()
     click.echo(ev.table(recs))
+    if plots_dir:
+        for path in ev.plots(recs, plots_dir):
+            click.echo(f"written: {path}")
