@@ -14,7 +14,10 @@ def _rig_options(fn):
     for opt in reversed(
         [
             click.option(
-                "--task", "task_name", required=True, help="task TOML, or an example: stack, pull, dynamic_grasp, narrow, pick_place"
+                "--task",
+                "task_name",
+                required=True,
+                help="task TOML, or an example: stack, pull, dynamic_grasp, narrow, pick_place",
             ),
             click.option("--sim", is_flag=True, help="the simulated rig: emulated board, simulated Panda, synthetic camera"),
             click.option(
