@@ -88,18 +88,30 @@ def _scene_dict(s: Scene) -> dict[int, list[float]]:
     return {int(k): [round(float(v), 6) for v in o] for k, o in s.objects.items()}
 
 
+def _ordered(task: Task, rng: np.random.Generator, a: str, b: str, side: float) -> Scene:
+    """A random scene with object b on the given side (+1: +y) of object a: the two swapped
+    where the draw put them the other way round."""
+    ta, tb = task.tag_by_name(a).tag_id, task.tag_by_name(b).tag_id
+    s = random_scene(task, rng)
+    if np.sign(s.objects[tb][1] - s.objects[ta][1]) != side:
+        s.objects[ta], s.objects[tb] = s.objects[tb].copy(), s.objects[ta].copy()
+    return s
+
+
+def _demo_side(task: Task, a: str, b: str) -> float:
+    """Which side (+1: +y) of object a object b was on in the demonstration."""
+    demo = demo_scene(task).objects
+    return float(np.sign(demo[task.tag_by_name(b).tag_id][1] - demo[task.tag_by_name(a).tag_id][1]))
+
+
 def _stack(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
     """Half the configurations with the cups in the demonstration's order (the large cup on
     the same side of the small one), half swapped (paper: 10 + 10)."""
-    small, large = task.tag_by_name("small_cup").tag_id, task.tag_by_name("large_cup").tag_id
-    demo = demo_scene(task).objects
-    side = np.sign(demo[large][1] - demo[small][1])
+    side = _demo_side(task, "small_cup", "large_cup")
     out = []
     for i in range(n):
-        s = random_scene(task, rng)
         want = side if i < (n + 1) // 2 else -side
-        if np.sign(s.objects[large][1] - s.objects[small][1]) != want:
-            s.objects[large], s.objects[small] = s.objects[small].copy(), s.objects[large].copy()
+        s = _ordered(task, rng, "small_cup", "large_cup", want)
         out.append(Trial("stack", i, 0, task.name, _scene_dict(s), {"swapped": float(want != side)}))
     return out
 
@@ -107,16 +119,8 @@ def _stack(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
 def _pull(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
     """Random start and goal pairs with the pull's direction kept: the goal on the side of
     the object it was demonstrated on (the paper pulls left to right)."""
-    obj, goal = task.tag_by_name("object").tag_id, task.tag_by_name("goal").tag_id
-    demo = demo_scene(task).objects
-    side = np.sign(demo[goal][1] - demo[obj][1])
-    out = []
-    for i in range(n):
-        s = random_scene(task, rng)
-        if np.sign(s.objects[goal][1] - s.objects[obj][1]) != side:
-            s.objects[goal], s.objects[obj] = s.objects[obj].copy(), s.objects[goal].copy()
-        out.append(Trial("pull", i, 0, task.name, _scene_dict(s)))
-    return out
+    side = _demo_side(task, "object", "goal")
+    return [Trial("pull", i, 0, task.name, _scene_dict(_ordered(task, rng, "object", "goal", side))) for i in range(n)]
 
 
 PAYLOAD_DIAMETERS_M = (0.065, 0.070, 0.075, 0.080)
@@ -126,16 +130,13 @@ PAYLOAD_MASSES_KG = (0.075, 0.150, 0.225, 0.300)
 def _payload(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
     """Each diameter x mass but the smallest-heaviest pair (15), n pick-and-place trials each
     from a random pick on the left to a random place on the right (paper: 10)."""
-    obj, goal = task.tag_by_name("object").tag_id, task.tag_by_name("goal").tag_id
     out: list[Trial] = []
     for d in PAYLOAD_DIAMETERS_M:
         for m in PAYLOAD_MASSES_KG:
             if d == PAYLOAD_DIAMETERS_M[0] and m == PAYLOAD_MASSES_KG[-1]:
                 continue
             for _ in range(n):
-                s = random_scene(task, rng)
-                if s.objects[obj][1] > s.objects[goal][1]:  # the pick on the left (-y), the place on the right
-                    s.objects[obj], s.objects[goal] = s.objects[goal].copy(), s.objects[obj].copy()
+                s = _ordered(task, rng, "object", "goal", 1.0)  # the pick on the left (-y), the place on the right
                 out.append(Trial("payload", len(out), 0, task.name, _scene_dict(s), {"diameter_m": d, "mass_kg": m}))
     return out
 
