@@ -554,3 +554,17 @@ def test_preflight_refuses_nan_and_a_tendon_beyond_the_boards_limits():
     nan.tendon[100:145, 0] = np.nan
     rep = preflight.check(transport(nan, nan.source))
     assert not rep.ok and rep.failures[0].check == "finite" and "tendon 1" in rep.failures[0].message, rep.summary()
+
+
+def test_the_linear_part_alone_is_the_rigid_map_without_the_gp():
+    """Options(residual=False), the evaluation's ablation: the path is the linear part's image
+    of the demonstration, the keypoints not reproduced where the scene deformed; the GP's
+    uncertainty is still there for preflight."""
+    demo = synthetic_demo(3, k=3)
+    rng = np.random.default_rng(9)
+    targets = [Keypoint(k.tag_id, k.position + rng.normal(0, 0.04, 3), k.orientation_xyzw) for k in demo.source]
+    full = transport(demo, targets, Options(keep_z=False))
+    alone = transport(demo, targets, Options(keep_z=False, residual=False))
+    np.testing.assert_allclose(alone.demo_pos, full.linear(demo.pos), atol=1e-12)
+    assert np.abs(alone.demo_pos - full.demo_pos).max() > 1e-3  # the GP's part, missing
+    np.testing.assert_allclose(alone.demo_sigma, full.demo_sigma)
