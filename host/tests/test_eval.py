@@ -78,6 +78,7 @@ def test_the_command_refuses_what_it_cannot_run(tmp_path):
     assert r.exit_code != 0 and "stacking: one of stack, pull" in r.output
 
 
+@pytest.mark.timeout(900)  # a hang guard: on a busy machine its four trials and a Ray start-up take minutes
 def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
     """One dynamic grasp (the shortest skill) under the paper's transport and the untransported replay, on two
     workers; resumed, nothing runs again; a cut record is run again on a local Ray instance
