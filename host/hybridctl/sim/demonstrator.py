@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry import DOWN
-from ..loop import helper_priority
+from ..loop import helper_priority, smoothstep
 from ..task import Task
 from .scene import Scene, step_target
 
@@ -58,9 +58,7 @@ class VirtualDemonstrator:
         t0 = time.perf_counter()
 
         def path(t: float) -> tuple[np.ndarray, np.ndarray]:
-            s = min(max((t - t0) / dur, 0.0), 1.0)
-            s = 10 * s**3 - 15 * s**4 + 6 * s**5
-            return p0 + (p1 - p0) * s, DOWN
+            return p0 + (p1 - p0) * smoothstep((t - t0) / dur), DOWN
 
         self.robot.hand_path = path
         _sleep_until(t0 + dur)

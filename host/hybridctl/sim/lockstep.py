@@ -43,6 +43,7 @@ from boardsim.core import EmulatedBoard
 from protocol import codec as C
 
 from ..geometry import DOWN, quat_to_matrix
+from ..loop import smoothstep
 from ..perception.tags import DetectConfig, TagDetector, keypoints_from_frames
 from ..recording import LiveOnly
 from ..robot.model import PANDA
@@ -77,9 +78,7 @@ def min_jerk(p0: np.ndarray, p1: np.ndarray, t0: float, speed: float) -> tuple[C
     dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
 
     def path(t: float) -> np.ndarray:
-        s = min(max((t - t0) / dur, 0.0), 1.0)
-        s = 10 * s**3 - 15 * s**4 + 6 * s**5
-        return p0 + (p1 - p0) * s
+        return p0 + (p1 - p0) * smoothstep((t - t0) / dur)
 
     return path, t0 + dur
 
@@ -93,6 +92,14 @@ class Trace:
     quat: list[np.ndarray] = field(default_factory=list)
     ref_m: list[np.ndarray] = field(default_factory=list)
     len_m: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, t: float, pos: np.ndarray, quat: np.ndarray, state: C.Message) -> None:
+        """One host period: the time, the tool's pose, the tendons' references and lengths of the STATE."""
+        self.t.append(t)
+        self.pos.append(pos)
+        self.quat.append(quat)
+        self.ref_m.append(np.array(state["ref_um"], dtype=float) / 1e6)
+        self.len_m.append(np.array(state["len_um"], dtype=float) / 1e6)
 
 
 class Lockstep:
@@ -310,10 +317,7 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
         if ls.state is None:
             return
         pos, quat = ls.tcp_pose()
-        tr.t.append(t - t0)
-        tr.pos.append(pos)
-        tr.quat.append(quat)
-        tr.ref_m.append(np.array(ls.state["ref_um"], dtype=float) / 1e6)
+        tr.add(t - t0, pos, quat, ls.state)
 
     for i_step, st in enumerate(task.sim_steps):
         goal = step_target(task, scene, st)
@@ -471,11 +475,7 @@ def execute(
         ls.send_ref(plan(tau)[2])
         if ls.state is not None:
             pos, quat = ls.tcp_pose()
-            tr.t.append(tau)
-            tr.pos.append(pos)
-            tr.quat.append(quat)
-            tr.ref_m.append(np.array(ls.state["ref_um"], dtype=float) / 1e6)
-            tr.len_m.append(np.array(ls.state["len_um"], dtype=float) / 1e6)
+            tr.add(tau, pos, quat, ls.state)
             if rec is not None:
                 t_ns = time.time_ns()
                 rec.pose(t_ns, pos, quat)
