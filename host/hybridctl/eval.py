@@ -175,6 +175,22 @@ def _noise(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
     return out
 
 
+NARROW_CASES = ((0, 0.065), (0, 0.070), (0, 0.075), (1, 0.070))  # (wall pose, cylinder diameter)
+
+
+def _narrow(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
+    """Two wall poses, cylinders of 6.5, 7.0 and 7.5 cm at the first and 7.0 cm at the
+    second (paper: 4/4); past 4 trials, the same four cases at two new wall poses."""
+    out: list[Trial] = []
+    poses: list[Scene] = []
+    for i in range(n):
+        pose, d = NARROW_CASES[i % len(NARROW_CASES)]
+        if i % len(NARROW_CASES) == 0:
+            poses = [random_scene(task, rng), random_scene(task, rng)]
+        out.append(Trial("narrow", i, 0, task.name, _scene_dict(poses[pose]), {"diameter_m": d, "wall_pose": float(pose)}))
+    return out
+
+
 PROTOCOLS: dict[str, Protocol] = {
     p.name: p
     for p in (
@@ -188,9 +204,7 @@ PROTOCOLS: dict[str, Protocol] = {
             4,
             "4/4 (two wall poses; cylinders of 6.5, 7.0, 7.5 cm at the first, 7.0 at the second)",
             1.0,
-            _random("narrow"),
-            blocked="the narrow task has no [sim] objects (its walls are tags; the cylinder to take through has no "
-            "model): give its walls and cylinder in tasks/narrow.toml [sim] objects",
+            _narrow,
         ),
         Protocol(
             "payload",
@@ -292,6 +306,10 @@ def _task_for(trial: Trial) -> Task:
     change: dict[str, Any] = {k: trial.extra[k] for k in ("diameter_m", "mass_kg") if k in trial.extra}
     if not change:
         return task
+    if "object" in task.sim_placed:  # an object without a tag (the narrow task's cylinder)
+        placed = {k: dict(o) for k, o in task.sim_placed.items()}
+        placed["object"].update(change)
+        return dataclasses.replace(task, sim_placed=placed)
     tid = task.tag_by_name("object").tag_id
     objects = {k: dict(o) for k, o in task.sim_objects.items()}
     objects[tid].update(change)

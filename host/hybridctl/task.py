@@ -86,8 +86,11 @@ class Task:
     sim_steps: list[SimStep] = field(default_factory=list)
     sim_rigid: bool = False  # new scenes move all objects together (walls), else each on its own
     # the physics rig: the objects by tag id (kind, diameter_m, height_m, mass_kg, friction,
-    # opening_m), and the judge of a run with the tag names it takes
+    # opening_m), and the judge of a run with the object names it takes
     sim_objects: dict[int, dict[str, Any]] = field(default_factory=dict)
+    # objects that carry no tag, by name: the same fields, and "at" (the tag id they are
+    # placed from) with "offset" (x, y in m and yaw in deg, in that tag's frame)
+    sim_placed: dict[str, dict[str, Any]] = field(default_factory=dict)
     sim_outcome: tuple[str, list[str]] | None = None
     text: str = ""
 
@@ -188,6 +191,10 @@ class _SimObject(BaseModel):
     mass_kg: float = _lim(0.01, 3.0, 0.15)
     friction: float = _lim(0.05, 2.0, 0.6)
     opening_m: float = _lim(0.03, 0.5, 0.1)  # walls only
+    # an object that carries no tag (its name is not a tag's) is placed from one that does:
+    # `at` that tag's name, `offset` x, y (m) and yaw (deg) in its frame
+    at: str | None = None
+    offset: Vec3 = [0.0, 0.0, 0.0]
 
 
 class _Outcome(BaseModel):
@@ -422,9 +429,26 @@ def _parse_sim(task: Task, s: _Sim, where: str) -> None:
             f"{where}.scene: give a demonstration position [x, y, yaw_deg] for {', '.join(task.tags[i].name for i in sorted(missing))}"
         )
     for k, o in s.objects.items():
-        if k not in names:
-            raise TaskError(f"{where}.objects: {k!r} is not a tag name ({', '.join(names)})")
-        task.sim_objects[names[k]] = o.model_dump()
+        d = o.model_dump()
+        at = d.pop("at")
+        if k in names:
+            if at is not None or any(d["offset"]):
+                raise TaskError(
+                    f"{where}.objects.{k}: {k!r} is a tag's object, placed where its tag is seen: drop its at/offset "
+                    "(they place an object that carries no tag)"
+                )
+            del d["offset"]
+            task.sim_objects[names[k]] = d
+        elif at is None:
+            raise TaskError(
+                f"{where}.objects.{k}: {k!r} is not a tag name ({', '.join(names)}): an object without a tag needs "
+                f'at = "<tag name>" and offset = [x, y, yaw_deg] in that tag\'s frame to place it'
+            )
+        elif at not in names:
+            raise TaskError(f"{where}.objects.{k}.at = {at!r} is not a tag name ({', '.join(names)})")
+        else:
+            d["at"] = names[at]
+            task.sim_placed[k] = d
     if s.outcome is not None:
         arity = {"stacked": 2, "pulled": 2, "grasped": 1, "pick_and_place": 2, "through_opening": 2}[s.outcome.judge]
         if len(s.outcome.objects) != arity:

@@ -45,9 +45,14 @@ def test_the_other_protocols_scenes():
     task = ev._task_for(payload[-1])
     assert task.sim_objects[14]["diameter_m"] == 0.08 and task.sim_objects[14]["mass_kg"] == 0.3
     assert ev._task_for(payload[-1]).sim_objects[0] == load("pick_place").sim_objects[0]  # the goal as it was
-    for name in ("narrow", "seed"):
-        with pytest.raises(ev.EvalError, match=f"protocol {name!r} cannot run here: "):
-            ev.trials_for(name)
+    narrow = ev.trials_for("narrow", 8)
+    cases = [(t.extra["wall_pose"], t.extra["diameter_m"]) for t in narrow]
+    assert cases == [(0.0, 0.065), (0.0, 0.07), (0.0, 0.075), (1.0, 0.07)] * 2
+    assert narrow[0].scene == narrow[2].scene != narrow[3].scene != narrow[4].scene  # two wall poses, new ones past 4
+    placed = ev._task_for(narrow[0]).sim_placed
+    assert placed["object"]["diameter_m"] == 0.065 and placed["walls"] == load("narrow").sim_placed["walls"]
+    with pytest.raises(ev.EvalError, match="protocol 'seed' cannot run here: "):
+        ev.trials_for("seed")
 
 
 def test_scenes_from_a_file_are_checked_at_the_door(tmp_path):
@@ -70,8 +75,8 @@ def test_scenes_from_a_file_are_checked_at_the_door(tmp_path):
 
 
 def test_the_command_refuses_what_it_cannot_run(tmp_path):
-    r = CliRunner().invoke(cli, ["eval", "--protocol", "narrow", "-o", str(tmp_path / "r.jsonl")])
-    assert r.exit_code != 0 and "cannot run here: the narrow task has no [sim] objects" in r.output
+    r = CliRunner().invoke(cli, ["eval", "--protocol", "seed", "-o", str(tmp_path / "r.jsonl")])
+    assert r.exit_code != 0 and "cannot run here: the seed recordings' tool point" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "pull", "--variant", "fast", "-o", str(tmp_path / "r.jsonl")])
     assert r.exit_code != 0 and "fast: one of paper, rotation, task, linear-only, rigid-tool, replay" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "stacking"])

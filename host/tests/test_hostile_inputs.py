@@ -428,6 +428,10 @@ BAD_TASK_EDITS = [
     ("[execution]", "[execution]\nrate_hz = 0", "rate_hz"),
     ("steps = [", "steps = [1, 2]\nold = [", "steps"),
     ('name = "stack"', "name = 5", "name"),
+    # an object without a tag must say where it stands; a tag's object may not
+    ("objects = { small_cup = {", 'objects = { saucer = { kind = "marker" }, small_cup = {', "saucer"),
+    ("objects = { small_cup = {", 'objects = { saucer = { kind = "marker", at = "plate" }, small_cup = {', "plate"),
+    ('objects = { small_cup = { kind = "cup",', 'objects = { small_cup = { kind = "cup", at = "large_cup",', "small_cup"),
     ('name = "stack"', "", "name"),
 ]
 

@@ -288,3 +288,14 @@ def test_the_narrow_opening_is_judged_by_the_way_the_object_went():
     assert o.ok and "came through the opening" in o.reason, o.reason
     o = slide(0.13)  # against the wall beside the opening
     assert not o.ok and "on the side of the walls it started on" in o.reason, o.reason
+    # judged where the world has the walls, not where its spec first put them (a new scene moves them)
+    w = _world(P.WallsSpec("walls", 0.6, 0.0, opening_m=0.1), P.CylinderSpec("red", 0.54, 0.25, height_m=0.06))
+    w.put("walls", 0.6, 0.25, 0.0)
+    dof = w.model.jnt_dofadr[w.model.body("red").jntadr[0]]
+    w.data.qvel[dof] = 1.3
+    watch = Watch()
+    for k in range(75):
+        w.run(0.02)
+        watch.see(w, k * 0.02)
+    o = through_opening(w, watch, "red", "walls")
+    assert o.ok and "came through the opening" in o.reason, o.reason

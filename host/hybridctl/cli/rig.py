@@ -294,7 +294,7 @@ def demo_cmd(task_name, runs, out_dir, seed, runtime, physics, live) -> None:
         raise click.ClickException(f"cannot create the output folder {out_dir}: {e.strerror}") from None
     if not os.access(out_dir, os.W_OK | os.X_OK):
         raise click.ClickException(f"the output folder {out_dir} is not writable by this user")
-    if physics and not task.sim_objects:
+    if physics and not (task.sim_objects or task.sim_placed):
         raise click.ClickException(
             f"task {task.name!r} has no [sim] objects for the physics rig: add them to its [sim] table "
             "(see tasks/stack.toml), or run without --physics"

@@ -153,8 +153,10 @@ def through_opening(w: PhysicsWorld, watch: Watch, obj: str, walls: str) -> Outc
     less its radius), and is past the line at the end."""
     ws = _spec(w, walls)
     assert isinstance(ws, WallsSpec)
-    n, u = ws.frame()
-    c = np.array([ws.x, ws.y])
+    x, y, yaw = w.xy_yaw(walls)  # where the world has them (a new scene moves them)
+    a = math.radians(yaw)
+    n, u = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+    c = np.array([x, y])
     r = _spec(w, obj).diameter_m / 2
     path = watch.path.get(obj, [])
     if len(path) < 2:

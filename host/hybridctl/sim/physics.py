@@ -239,11 +239,6 @@ class WallsSpec:
         )
         return f'<body name="{self.name}" pos="{self.x} {self.y} {table_z}" euler="0 0 {self.yaw_deg}">{geoms}</body>'
 
-    def frame(self) -> tuple[np.ndarray, np.ndarray]:
-        """(normal, along): the line's normal (the way through) and its direction, in the plane."""
-        a = math.radians(self.yaw_deg)
-        return np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
-
 
 @dataclass
 class WorldSpec:

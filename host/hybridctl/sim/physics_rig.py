@@ -41,17 +41,42 @@ from .scene import Scene
 WATCH_EVERY_S = 0.02  # how often the outcomes' Watch looks at the objects (physics time)
 
 
+def objects_of(task: Task) -> dict[str, dict]:
+    """The task's physics objects by name: each tag's (its name the tag's) and those placed
+    from a tag ([sim.objects] with `at`)."""
+    out = {task.tags[tid].name: o for tid, o in task.sim_objects.items()}
+    out.update(task.sim_placed)
+    return out
+
+
+def object_places(task: Task, scene: Scene) -> dict[str, tuple[float, float, float]]:
+    """Where each physics object stands in a scene: (x, y, yaw_deg) on the table. A tag's
+    object where its tag is; a placed one at its offset in its tag's frame."""
+    out: dict[str, tuple[float, float, float]] = {}
+    for tid in task.sim_objects:
+        x, y, yaw = (float(v) for v in scene.objects[tid])
+        out[task.tags[tid].name] = (x, y, yaw)
+    for name, o in task.sim_placed.items():
+        x, y, yaw = (float(v) for v in scene.objects[o["at"]])
+        dx, dy, dyaw = (float(v) for v in o["offset"])
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        out[name] = (x + c * dx - s * dy, y + s * dx + c * dy, yaw + dyaw)
+    return out
+
+
 def world_spec(task: Task, scene: Scene) -> WorldSpec:
-    """The task's [sim.objects] as physics objects at the scene's places, named by their tags."""
-    if not task.sim_objects:
+    """The task's [sim.objects] as physics objects at the scene's places, named by their tags
+    (or their own names, for those placed from a tag)."""
+    objects = objects_of(task)
+    if not objects:
         raise ValueError(
             f"task {task.name!r} has no [sim] objects for the physics rig: give each tag's object in its [sim] table "
             '(objects = { name = { kind = "cylinder", diameter_m = 0.07, mass_kg = 0.15 } }), or run without --physics'
         )
+    places = object_places(task, scene)
     objs: list[CylinderSpec | CupSpec | MarkerSpec | WallsSpec] = []
-    for tid, o in task.sim_objects.items():
-        name = task.tags[tid].name
-        x, y, yaw = (float(v) for v in scene.objects[tid])
+    for name, o in objects.items():
+        x, y, yaw = places[name]
         kind = o["kind"]
         if kind == "cylinder":
             objs.append(CylinderSpec(name, x, y, o["diameter_m"], o["height_m"], o["mass_kg"], o["friction"]))
@@ -161,8 +186,8 @@ class PhysicsRig(SimRig):
             fl = self.robot.flange
             pos, quat = fl[:2] if fl is not None else self._home_flange()
             self.world.place(pos, quat)
-            for tid, name in self.names.items():
-                self.world.put(name, *(float(v) for v in scene.objects[tid]))
+            for name, place in object_places(self.task, scene).items():
+                self.world.put(name, *place)
             self.seen.objects = {k: v.copy() for k, v in scene.objects.items()}
             self.seen.now = {k: v.copy() for k, v in scene.objects.items()}
             self.watch = judges.Watch()
