@@ -429,7 +429,7 @@ def run(
     total = len(trials) * len(variants)
     ok = sum(1 for r in done.values() if r["success"])
     n = total - len(todo)
-    demos = {name: taught(name) for name in sorted({t.task for t, _ in todo})}
+    demos = _taught_all(sorted({t.task for t, _ in todo}), 1 if live is not None or ray_address else workers)
     t0 = time.perf_counter()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "a") as f:
@@ -453,6 +453,20 @@ def run(
     os.replace(tmp, out)
     wanted = {t.key(v) for t in trials for v in variants}
     return [r for r in recs if _key(r) in wanted]
+
+
+def _taught_all(names: list[str], workers: int) -> dict[str, Demo]:
+    """Each task's demonstration, taught on the worker processes where there are several
+    (each is one lockstep teaching, deterministic: the same whichever process taught it)."""
+    n = min(workers or (os.cpu_count() or 1), len(names))
+    if n <= 1:
+        return {name: taught(name) for name in names}
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(n) as pool:
+        demos = dict(zip(names, pool.map(taught, names, chunksize=1)))
+    _DEMOS.update(demos)
+    return demos
 
 
 def _results(todo: list[tuple[Trial, str]], demos: dict[str, Demo], workers: int, ray_address: str | None) -> Iterator[dict]:

@@ -83,35 +83,52 @@ def test_the_command_refuses_what_it_cannot_run(tmp_path):
     assert r.exit_code != 0 and "stacking: one of stack, pull" in r.output
 
 
-@pytest.mark.timeout(900)  # a hang guard: on a busy machine its four trials and a Ray start-up take minutes
-def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
-    """One dynamic grasp (the shortest skill) under the paper's transport and the untransported replay, on two
-    workers; resumed, nothing runs again; a cut record is run again on a local Ray instance
-    and comes out the same, byte for byte."""
-    trials = ev.trials_for("dynamic_grasp", 1, seed=2)
+SHORT = ("stack", "pull", "dynamic_grasp", "noise", "payload", "narrow")
+
+
+@pytest.mark.timeout(900)  # a hang guard: on a busy machine its trials, six teachings and a Ray start-up take minutes
+def test_a_short_version_of_every_protocol_writes_resumes_and_repeats_bit_for_bit(tmp_path):
+    """One trial of each protocol under the paper's transport on two workers (the six tasks
+    taught on them too), and the dynamic grasp's untransported replay beside it; resumed,
+    nothing runs again; a cut record is run again on a local Ray instance and comes out the
+    same, byte for byte."""
+    trials = [ev.trials_for(p, 1, seed=2)[0] for p in SHORT]
     out = tmp_path / "r.jsonl"
-    recs = ev.run(trials, ["paper", "replay"], str(out), workers=2)
-    text = out.read_text()
-    lines = text.splitlines()
-    assert len(lines) == 2 and [json.loads(x)["variant"] for x in lines] == ["paper", "replay"]
+    recs = ev.run(trials, ["paper"], str(out), workers=2)
+    by = {r["protocol"]: r for r in recs}
+    assert sorted(by) == sorted(SHORT)
     for r in recs:
         assert all(k in r for k in REQUIRED), r
+        assert r["variant"] == "paper" and r["task"] == ev.PROTOCOLS[r["protocol"]].task
         assert r["score"] in (0.0, 0.5, 1.0) and r["success"] == (r["score"] == 1.0)
-        assert r["reason"] and r["sim_s"] > 3
-    # the paper's transport takes the tool to the contacts of this scene; the replay, to the
-    # demonstration's (the objects moved): a figure of the transport whatever the physics did
-    by = {r["variant"]: r for r in recs}
-    assert by["paper"]["contact_mm"] is not None and by["paper"]["contact_mm"] < 30, by["paper"]
-    assert by["replay"]["contact_mm"] is None or by["replay"]["contact_mm"] > by["paper"]["contact_mm"]
+        assert r["reason"] and r["sim_s"] > 3 and r["path_mm"], r
+    assert {"diameter_m", "mass_kg"} <= set(by["payload"]) and {"noise_m", "direction_deg"} <= set(by["noise"])
+    assert by["narrow"]["diameter_m"] == 0.065 and by["dynamic_grasp"]["speed"] == 1.5
+    # the paper's transport takes the tool to the contacts of each scene (a figure of the
+    # transport whatever the physics did); the noise protocol's perceived object is 5 cm off
+    # where it stands, and so is the tool
+    for p in ("stack", "pull", "dynamic_grasp", "payload", "narrow"):
+        assert by[p]["contact_mm"] is not None and by[p]["contact_mm"] < 30, by[p]
+    assert by["noise"]["noise_m"] == 0.05 and 40 < by["noise"]["contact_mm"] < 60, by["noise"]
     print(ev.table(recs))
+    # the replay goes to the demonstration's contacts (the objects moved)
+    grasp = [t for t in trials if t.protocol == "dynamic_grasp"]
+    both = {r["variant"]: r for r in ev.run(grasp, ["paper", "replay"], str(out), workers=2)}
+    assert both["paper"] == by["dynamic_grasp"]
+    assert both["replay"]["contact_mm"] is None or both["replay"]["contact_mm"] > both["paper"]["contact_mm"]
+    text = out.read_text()
+    lines = text.splitlines()
+    # rewritten in trial order
+    assert [json.loads(x)["protocol"] for x in lines] == sorted(SHORT + ("dynamic_grasp",))
+    assert lines == sorted(lines, key=lambda x: ev._key(json.loads(x)))
     # resumed: nothing to do, the file as it was
-    ev.run(trials, ["paper", "replay"], str(out), workers=2)
+    ev.run(trials, ["paper"], str(out), workers=2)
     assert out.read_text() == text
     # the file is another sweep's if its scene for a trial is not this one's: refused, kept
     import dataclasses
 
-    moved = {k: [v[0] + 0.05, v[1], v[2]] for k, v in trials[0].scene.items()}
-    other = [dataclasses.replace(trials[0], scene=moved)]
+    moved = {k: [v[0] + 0.05, v[1], v[2]] for k, v in grasp[0].scene.items()}
+    other = [dataclasses.replace(grasp[0], scene=moved)]
     with pytest.raises(ev.EvalError, match="with another scene or task than this sweep's"):
         ev.run(other, ["paper"], str(out), workers=1)
     assert out.read_text() == text
@@ -120,8 +137,9 @@ def test_a_short_sweep_writes_resumes_and_repeats_bit_for_bit(tmp_path):
     # for byte (Ray is a dev dependency; `hybridctl[ray]` for users)
     import ray
 
-    out.write_text(lines[0] + "\n" + lines[1][:25])
-    ev.run(trials, ["paper", "replay"], str(out), ray_address="local")
+    k = next(i for i, x in enumerate(lines) if json.loads(x)["variant"] == "replay")
+    out.write_text("".join(x + "\n" for x in lines[:k] + lines[k + 1 :]) + lines[k][:25])
+    ev.run(grasp, ["paper", "replay"], str(out), ray_address="local")
     assert out.read_text() == text
     assert not ray.is_initialized()
 
