@@ -299,3 +299,21 @@ def test_the_narrow_opening_is_judged_by_the_way_the_object_went():
         watch.see(w, k * 0.02)
     o = through_opening(w, watch, "red", "walls")
     assert o.ok and "came through the opening" in o.reason, o.reason
+
+
+def test_the_impedances_scalar_rotations_agree_with_scipy():
+    """The flange's impedance runs every step in scalar steps (quat_matrix, _rotvec): the
+    same rotations as geometry's batched quat_to_matrix and scipy's rotation vector."""
+    from scipy.spatial.transform import Rotation
+
+    from hybridctl.geometry import quat_to_matrix
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        q = rng.normal(size=4) * rng.uniform(0.1, 3.0)
+        np.testing.assert_allclose(P.quat_matrix(q), quat_to_matrix(q), atol=1e-14)
+        R = Rotation.random(random_state=int(rng.integers(1 << 30)))
+        np.testing.assert_allclose(P._rotvec(R.as_matrix()), R.as_rotvec(), atol=1e-8)
+    half = Rotation.from_rotvec([0.0, np.pi, 0.0]).as_matrix()  # a half turn: the axis from the symmetric part
+    np.testing.assert_allclose(np.abs(P._rotvec(half)), [0.0, np.pi, 0.0], atol=1e-6)
+    np.testing.assert_allclose(P._rotvec(np.eye(3)), 0.0)

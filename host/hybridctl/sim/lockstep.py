@@ -55,7 +55,7 @@ from . import outcomes as judges
 from .arm import HOME
 from .camera import SyntheticCamera
 from .coupling import PhysicsBus
-from .physics import PhysicsWorld
+from .physics import PhysicsWorld, quat_matrix
 from .physics_rig import WATCH_EVERY_S, LiveScene, scene_entities, world_spec
 from .scene import EE_T_CAM, Scene, step_target
 
@@ -170,7 +170,8 @@ class Lockstep:
             w = self.world
             t_mid = (self.clock.t_us - self._phys_us - BATCH_US / 2) / 1e6
             p, q = self.tool(t_mid)
-            w.set_target(p - quat_to_matrix(q) @ self.tcp, q)
+            R = quat_matrix(q)
+            w.set_target(p - R @ self.tcp, q, R)
             w.set_pull(self.bus.pulled_m())
             w.step(BATCH_US // 1000)
             for load, f in zip(self.bus.loads, w.tension()):

@@ -80,7 +80,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import quat_to_matrix
 from ..robot.model import IMPEDANCE_INERTIA_KG_M2, IMPEDANCE_MASS_KG
 
 # Ecoflex 00-50 (Smooth-On technical bulletin): see the module's header
@@ -323,20 +322,33 @@ def _self_exclusions(arm: SoftArmSpec) -> str:
     return out
 
 
+def quat_matrix(q) -> np.ndarray:
+    """One unit quaternion (x, y, z, w) as a rotation matrix, in scalar steps (geometry's
+    batched quat_to_matrix costs more than the rest of a physics batch on a 4-vector)."""
+    x, y, z, w = (float(v) for v in q)
+    n = x * x + y * y + z * z + w * w
+    s = 2.0 / n if n > 0.0 else 0.0
+    xx, yy, zz = x * x * s, y * y * s, z * z * s
+    xy, xz, yz, wx, wy, wz = x * y * s, x * z * s, y * z * s, w * x * s, w * y * s, w * z * s
+    return np.array([[1.0 - yy - zz, xy - wz, xz + wy], [xy + wz, 1.0 - xx - zz, yz - wx], [xz - wy, yz + wx, 1.0 - xx - yy]])
+
+
 def _rotvec(R: np.ndarray) -> np.ndarray:
-    """The rotation vector of R (axis x angle)."""
-    c = max(-1.0, min(1.0, (np.trace(R) - 1) / 2))
+    """The rotation vector of R (axis x angle); in scalar steps (it runs every physics step)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = max(-1.0, min(1.0, (r00 + r11 + r22 - 1.0) / 2.0))
     ang = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    vx, vy, vz = r21 - r12, r02 - r20, r10 - r01
     if ang < 1e-9:
-        return 0.5 * v
+        return np.array([0.5 * vx, 0.5 * vy, 0.5 * vz])
     s = math.sin(ang)
     if s < 1e-6:  # a half turn: the axis from the symmetric part
         B = (R + np.eye(3)) / 2
         k = int(np.argmax(np.diag(B)))
         axis = B[:, k] / np.linalg.norm(B[:, k])
         return axis * ang
-    return v * (ang / (2 * s))
+    f = ang / (2.0 * s)
+    return np.array([vx * f, vy * f, vz * f])
 
 
 class PhysicsWorld:
@@ -351,6 +363,7 @@ class PhysicsWorld:
         self.model = mujoco.MjModel.from_xml_string(mjcf(self.spec))
         self.data = mujoco.MjData(self.model)
         self.flange = self.model.body("flange").id
+        self._limit_tendon = int(mujoco.mjtConstraint.mjCNSTR_LIMIT_TENDON)
         self.tip = self.model.body(f"seg{self.spec.arm.segments - 1}").id
         m = IMPEDANCE_MASS_KG
         self.k_t, self.d_t = self.spec.k_trans, 2 * math.sqrt(self.spec.k_trans * m)
@@ -392,9 +405,11 @@ class PhysicsWorld:
                 self.model.dof_armature[j.dofadr[0]] = 1e-3
                 self.model.dof_damping[j.dofadr[0]] = 2 * math.sqrt(stiffness_nm_rad * 1e-3)
 
-    def set_target(self, pos, quat_xyzw) -> None:
+    def set_target(self, pos, quat_xyzw, R: np.ndarray | None = None) -> None:
+        """Where the impedance pulls the flange: a position and an orientation (x, y, z, w),
+        or its rotation matrix R where the caller has it."""
         self.target_pos = np.asarray(pos, dtype=float)
-        self.target_R = quat_to_matrix(np.asarray(quat_xyzw, dtype=float))
+        self.target_R = quat_matrix(quat_xyzw) if R is None else R
 
     def set_pull(self, pulled_m) -> None:
         """How far each servo has pulled its tendon in from the rest length (m); negative
@@ -445,11 +460,12 @@ class PhysicsWorld:
         """Each tendon's tension (N, >= 0): the force of its cable's length limit, what its
         servo's pulley is loaded with."""
         d = self.data
-        out = np.zeros(2)
-        active = d.efc_type[: d.nefc] == self.mj.mjtConstraint.mjCNSTR_LIMIT_TENDON
-        for i in np.nonzero(active)[0]:
-            out[d.efc_id[i]] += d.efc_force[i]
-        return np.maximum(out, 0.0)
+        n = d.nefc
+        out = [0.0, 0.0]
+        if n:
+            for i in np.flatnonzero(d.efc_type[:n] == self._limit_tendon):
+                out[int(d.efc_id[i])] += float(d.efc_force[i])
+        return np.array([max(out[0], 0.0), max(out[1], 0.0)])
 
     def body_pos(self, name: str) -> np.ndarray:
         return np.array(self.data.xpos[self.model.body(name).id])
