@@ -63,7 +63,50 @@ def main() -> int:
         print(
             f"  the 20-trial stacking protocol at this pace: ~{20 * per_trial / 60:.1f} min on 2 workers per variant (goal <= 5)"
         )
+    shares(trials[0], variants[0])
     return 0 if f1 == f2 else 1
+
+
+def shares(trial, variant: str) -> None:
+    """Where one trial's time goes, from a profile of it (the profiler's own cost spread over
+    all): MuJoCo's step, the physics' Python (impedance, tensions, batching), the firmware
+    (its loop, the Dynamixel driver), the simulated board around it (UART, servos, clock),
+    the lockstep clock with the host's client of the link, the camera and detector, and
+    the rest (transport, plan, numpy)."""
+    import cProfile
+    import pstats
+
+    from hybridctl import eval as ev
+
+    pr = cProfile.Profile()
+    pr.enable()
+    ev.run_trial(trial, variant)
+    pr.disable()
+    groups = {
+        "MuJoCo step": 0.0,
+        "physics (Python)": 0.0,
+        "lockstep clock + host client": 0.0,
+        "firmware": 0.0,
+        "simulated board": 0.0,
+        "camera + detector": 0.0,
+    }
+    total = 0.0
+    for (path, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.items():  # type: ignore[attr-defined]
+        total += tt
+        if name.startswith("<built-in method mujoco"):
+            groups["MuJoCo step"] += tt
+        elif "/hybridctl/sim/physics" in path or "/hybridctl/sim/coupling" in path:
+            groups["physics (Python)"] += tt
+        elif "/hybridctl/sim/lockstep" in path or "/protocol/" in path:
+            groups["lockstep clock + host client"] += tt
+        elif "/firmware/" in path:
+            groups["firmware"] += tt
+        elif "/boardsim/" in path:
+            groups["simulated board"] += tt
+        elif "apriltags" in path or "/sim/camera" in path or "/sim/render" in path or "/perception/" in path:
+            groups["camera + detector"] += tt
+    groups["host, transport and the rest"] = total - sum(groups.values())
+    print("  where a trial's time goes (profiled): " + ", ".join(f"{k} {v / total:.0%}" for k, v in groups.items()))
 
 
 if __name__ == "__main__":
