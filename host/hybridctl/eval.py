@@ -68,6 +68,9 @@ class Trial:
     task: str
     scene: dict[int, list[float]]  # tag id -> x, y, yaw (deg)
     extra: dict[str, float] = field(default_factory=dict)  # diameter_m, mass_kg, noise_m, direction_deg, speed
+    # the seed protocol: the platform's recording (its folder) and which of its targets
+    recording: str = ""
+    target: str = ""
 
     def key(self, variant: str) -> tuple[str, int, int, str]:
         return (self.protocol, self.trial, self.seed, variant)
@@ -217,25 +220,95 @@ PROTOCOLS: dict[str, Protocol] = {
         ),
         Protocol(
             "seed",
-            "stack",
+            "",
             0,
-            "the platform's own recordings transported to their recorded targets",
+            "the platform's own recordings transported to their recorded targets (stacking 19/20, pulling 15/15, "
+            "dynamic grasp all)",
             None,
-            _random("seed"),
-            blocked="the seed recordings' tool point is the Franka flange with the arm tilted (stack_two grasps with "
-            "the flange 6 cm above the table, the tool axis 68 deg from vertical, ~80 mm of tendon): the physics "
-            "rig's arm does not reproduce that grasp yet (issue 15)",
+            lambda task, n, rng: [],  # read from the recordings (seed_trials)
         ),
     )
 }
 
+# The seed protocol (issue 16, item 3): the platform's recordings, each with the task whose
+# objects it handled, and the speed the paper ran it at. walls_red is left out: its tags
+# lie on top of the walls and the object, 17 cm up (tags 14 and 15, 22 cm apart along x),
+# not on the table in front of two walls as the narrow task's model has them;
+# heat_map_skill has no recorded targets.
+SEED_RECORDINGS = {"stack_two": ("stack", 1.0), "push_red": ("pull", 1.0), "dynamic_grasp": ("dynamic_grasp", 1.5)}
+# The recordings store no sample rate. The paper says 50 Hz; the published scripts' rate
+# objects were made at 20 Hz, and at 50 Hz the largest step of dynamic_grasp (3.8 cm)
+# would be 1.9 m/s, beyond the Panda's limit (../shared/data/seed_experiments/README.md)
+SEED_RATE_HZ = 20.0
+# The platform's board took its tendons further than this firmware's default limits (-5 to
+# 60 mm): its recordings pull up to 102 mm (heat_map_skill, 6642 ticks at a 10 mm pulley)
+# and let out up to 30 mm of slack (dynamic_grasp, 1985 ticks)
+SEED_BOARD_PARAMS = {"tendon1_min_um": -40_000, "tendon2_min_um": -40_000, "tendon1_max_um": 110_000, "tendon2_max_um": 110_000}
 
-def trials_for(protocol: str, n: int | None = None, seed: int = 0, scenes_file: str | None = None) -> list[Trial]:
+
+def _yaw_deg(q_xyzw) -> float:
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def seed_trials(data_dir: str | None, n: int | None = None, seed: int = 0) -> list[Trial]:
+    """Each recording's recorded targets (the first n of each) as trials: the objects where
+    the targets were seen, the recording's own demonstration to transport."""
+    from .transport.io import load_keypoints
+
+    if not data_dir:
+        raise EvalError(
+            "the seed protocol runs the platform's own recordings: give --data DIR, the folder that holds "
+            f"{', '.join(SEED_RECORDINGS)} (each with demo.npz and keypoints.json; the authors' release, "
+            "../shared/data/seed_experiments beside a clone of this project)"
+        )
+    if not os.path.isdir(data_dir):
+        raise EvalError(f"--data {data_dir}: no such folder (the platform's recordings, each with demo.npz and keypoints.json)")
+    out: list[Trial] = []
+    found = []
+    for name, (task_name, speed) in SEED_RECORDINGS.items():
+        folder = os.path.join(data_dir, name)
+        kp_path = os.path.join(folder, "keypoints.json")
+        if not (os.path.isfile(kp_path) and os.path.isfile(os.path.join(folder, "demo.npz"))):
+            continue
+        found.append(name)
+        task = load_task(task_name)
+        try:
+            with open(kp_path) as f:
+                targets = [t["trial"] for t in json.load(f)["targets"]]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise EvalError(f"{kp_path}: not a seed keypoints.json ({e})") from None
+        for target in targets[:n] if n else targets:
+            kps = load_keypoints(kp_path, trial=target)
+            scene = {k.tag_id: [round(float(k.position[0]), 6), round(float(k.position[1]), 6), 0.0] for k in kps}
+            for k in kps:
+                if k.orientation_xyzw is not None:
+                    scene[k.tag_id][2] = round(_yaw_deg(k.orientation_xyzw), 3)
+            if set(scene) != set(task.tags):
+                raise EvalError(f"{kp_path} {target}: tags {sorted(scene)}, but task {task_name!r} has {sorted(task.tags)}")
+            out.append(
+                Trial(
+                    "seed", len(out), seed, task_name, scene, {"speed": speed}, recording=os.path.abspath(folder), target=target
+                )
+            )
+    if not found:
+        raise EvalError(f"--data {data_dir}: none of the recordings {', '.join(SEED_RECORDINGS)} is there")
+    return out
+
+
+def trials_for(
+    protocol: str, n: int | None = None, seed: int = 0, scenes_file: str | None = None, data_dir: str | None = None
+) -> list[Trial]:
     """The protocol's trials: sampled from `seed`, or the scenes of a JSON file (a list of
-    {tag id or name: [x, y, yaw]} objects, or of {"scene": ..., "extra": {...}})."""
+    {tag id or name: [x, y, yaw]} objects, or of {"scene": ..., "extra": {...}}); the seed
+    protocol's from the recordings in `data_dir`."""
     p = PROTOCOLS[protocol]
     if p.blocked:
         raise EvalError(f"protocol {protocol!r} cannot run here: {p.blocked}")
+    if protocol == "seed":
+        if scenes_file:
+            raise EvalError("the seed protocol's scenes are the recordings' targets: drop --scenes")
+        return seed_trials(data_dir, n, seed)
     task = load_task(p.task)
     if scenes_file:
         return _scenes_from_file(p, task, scenes_file, seed)
@@ -299,6 +372,44 @@ def taught(task_name: str) -> Demo:
     return _DEMOS[task_name]
 
 
+_SEED_DEMOS: dict[str, Demo] = {}
+
+
+def seed_demo(folder: str) -> Demo:
+    """A recording's demonstration with its source keypoints (once per process)."""
+    if folder not in _SEED_DEMOS:
+        from .demos import load_demo
+        from .transport.io import load_keypoints
+
+        kp = load_keypoints(os.path.join(folder, "keypoints.json"), source=True)
+        _SEED_DEMOS[folder] = load_demo(os.path.join(folder, "demo.npz"), kp, rate=SEED_RATE_HZ)
+    return _SEED_DEMOS[folder]
+
+
+def paper_contact_error_m(demo: Demo, targets: list[Keypoint], trace: ls.Trace, speed: float) -> float:
+    """How far the executed tool point was from the paper's re-targeted points t_i = t~_i +
+    (s_i - s~_i) (the demonstration point nearest each source tag, moved with its tag, at
+    its height), at the plan times of those points; the largest; NaN where the run ended
+    before one. The seed protocol's measure of the transport: its recordings have no
+    demonstrator's contact steps."""
+    from .transport.core import Options, match_keypoints, nearest_samples, retarget
+
+    if not trace.t:
+        return math.nan
+    pairs = match_keypoints(demo.source, targets)
+    nearest = nearest_samples(demo.pos, pairs)
+    _S, T = retarget(demo.pos, pairs, Options(linear="translation", offset_frame="world"), nearest=nearest)
+    t = np.array(trace.t)
+    errs = []
+    for k, i in enumerate(nearest):
+        tau = float(demo.t[int(i)] - demo.t[0]) / speed
+        if tau > t[-1]:
+            return math.nan
+        j = int(np.argmin(np.abs(t - tau)))
+        errs.append(float(np.linalg.norm(trace.pos[j] - T[k])))
+    return max(errs)
+
+
 def _task_for(trial: Trial) -> Task:
     """The trial's task: the example's, with its object's diameter and mass where the trial
     sets them (the payload protocol)."""
@@ -321,15 +432,31 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
     same trial gives the same record). `live`: a live view to show it in (live.py)."""
     task = _task_for(trial)
     v = VARIANTS[variant]
-    demo = (demos or {}).get(trial.task) or taught(trial.task)
+    recorded: list[Keypoint] | None = None
+    if trial.recording:  # the seed protocol: the recording's demonstration, to its recorded targets
+        from .transport.io import load_keypoints
+
+        demo = seed_demo(trial.recording)
+        recorded = load_keypoints(os.path.join(trial.recording, "keypoints.json"), trial=trial.target)
+    else:
+        demo = (demos or {}).get(trial.task) or taught(trial.task)
     scene = Scene({k: np.array(o, dtype=float) for k, o in trial.scene.items()}, task.sizes)
     speed = trial.extra.get("speed")
-    world = ls.Lockstep(task, scene, seed=trial.seed * 1000 + trial.trial, rigid_tool=bool(v.get("rigid_tool")))
+    world = ls.Lockstep(
+        task,
+        scene,
+        seed=trial.seed * 1000 + trial.trial,
+        rigid_tool=bool(v.get("rigid_tool")),
+        params=SEED_BOARD_PARAMS if recorded is not None else None,
+    )
 
     perceive: Callable[[list[Keypoint]], list[Keypoint]] | None = None
     if v.get("replay"):
         # untransported: the demonstration's own source keypoints as the targets (an identity map)
         perceive = lambda _kps: list(demo.source)  # noqa: E731
+    elif recorded is not None:
+        # where the platform's camera saw the objects of this trial (the physics has them there)
+        perceive = lambda _kps: list(recorded)  # noqa: E731
     elif "noise_m" in trial.extra:
         m, d = trial.extra["noise_m"], math.radians(trial.extra["direction_deg"])
         shift = np.array([m * math.cos(d), m * math.sin(d), 0.0])
@@ -337,7 +464,7 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
     if live is not None:  # which trial this is, on the live view's /events
         LiveOnly(live).event(time.time_ns(), kind="trial start", protocol=trial.protocol, trial=trial.trial, variant=variant)
     try:
-        ex = ls.execute(world, ls.plan_for(task, [demo], speed, v["options"]), perceive, live=live)
+        ex = ls.execute(world, ls.plan_for(task, [demo], speed, v["options"]), perceive, live=live, look=recorded is None)
     except (PerceptionError, ls.LockstepError) as e:
         # the look that found no usable tag, a board that refused: this trial's result
         ex = ls.Execution(Outcome(False, 0.0, f"ended: {e}"), [], None, ls.Trace(), str(e), world.t)
@@ -356,7 +483,11 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
     }
     # the executed tool path at 5 Hz, in whole millimetres (for the paths plot)
     rec["path_mm"] = [[round(float(v) * 1000) for v in p] for p in ex.trace.pos[::10]]
-    err = ls.contact_error_m(task, demo, scene, ex.trace, speed or task.speed)
+    if recorded is not None:
+        rec["recording"], rec["target"] = os.path.basename(trial.recording), trial.target
+        err = paper_contact_error_m(demo, recorded, ex.trace, speed or task.speed)
+    else:
+        err = ls.contact_error_m(task, demo, scene, ex.trace, speed or task.speed)
     rec["contact_mm"] = None if math.isnan(err) else round(err * 1000, 2)
     if live is not None:  # the trial's record on the live view's /events
         LiveOnly(live).event(
@@ -429,7 +560,8 @@ def run(
     total = len(trials) * len(variants)
     ok = sum(1 for r in done.values() if r["success"])
     n = total - len(todo)
-    demos = _taught_all(sorted({t.task for t, _ in todo}), 1 if live is not None or ray_address else workers)
+    taught_tasks = sorted({t.task for t, _ in todo if not t.recording})  # the seed protocol's come with it
+    demos = _taught_all(taught_tasks, 1 if live is not None or ray_address else workers)
     t0 = time.perf_counter()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "a") as f:

@@ -51,7 +51,7 @@ def test_the_other_protocols_scenes():
     assert narrow[0].scene == narrow[2].scene != narrow[3].scene != narrow[4].scene  # two wall poses, new ones past 4
     placed = ev._task_for(narrow[0]).sim_placed
     assert placed["object"]["diameter_m"] == 0.065 and placed["walls"] == load("narrow").sim_placed["walls"]
-    with pytest.raises(ev.EvalError, match="protocol 'seed' cannot run here: "):
+    with pytest.raises(ev.EvalError, match="the seed protocol runs the platform's own recordings: give --data DIR"):
         ev.trials_for("seed")
 
 
@@ -76,7 +76,9 @@ def test_scenes_from_a_file_are_checked_at_the_door(tmp_path):
 
 def test_the_command_refuses_what_it_cannot_run(tmp_path):
     r = CliRunner().invoke(cli, ["eval", "--protocol", "seed", "-o", str(tmp_path / "r.jsonl")])
-    assert r.exit_code != 0 and "cannot run here: the seed recordings' tool point" in r.output
+    assert r.exit_code != 0 and "give --data DIR" in r.output
+    r = CliRunner().invoke(cli, ["eval", "--protocol", "seed", "--data", str(tmp_path), "-o", str(tmp_path / "r.jsonl")])
+    assert r.exit_code != 0 and "none of the recordings stack_two, push_red, dynamic_grasp is there" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "pull", "--variant", "fast", "-o", str(tmp_path / "r.jsonl")])
     assert r.exit_code != 0 and "fast: one of paper, rotation, task, linear-only, rigid-tool, replay" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "stacking"])
@@ -142,6 +144,36 @@ def test_a_short_version_of_every_protocol_writes_resumes_and_repeats_bit_for_bi
     ev.run(grasp, ["paper", "replay"], str(out), ray_address="local")
     assert out.read_text() == text
     assert not ray.is_initialized()
+
+
+def test_the_seed_protocol_runs_the_platforms_recordings_to_their_targets(seed_dir):
+    """Each recording's targets are trials with the objects where the platform saw them; the
+    recording's own demonstration is transported there, its tendons read as pulls (the
+    platform's servos count down as they pull), and executed in the physics; the paper's
+    transport passes within a few millimetres of the paper's re-targeted points."""
+    import os
+
+    from hybridctl.transport.io import load_keypoints
+
+    trials = ev.trials_for("seed", data_dir=seed_dir)
+    by: dict[str, list] = {}
+    for t in trials:
+        by.setdefault(os.path.basename(t.recording), []).append(t)
+    assert {k: len(v) for k, v in by.items()} == {"stack_two": 26, "push_red": 15, "dynamic_grasp": 10}
+    assert {t.task for t in by["stack_two"]} == {"stack"} and by["dynamic_grasp"][0].extra["speed"] == 1.5
+    t = by["push_red"][1]
+    kps = load_keypoints(os.path.join(t.recording, "keypoints.json"), trial=t.target)
+    assert all(t.scene[k.tag_id][:2] == [round(float(v), 6) for v in k.position[:2]] for k in kps)
+    assert len(ev.trials_for("seed", 2, data_dir=seed_dir)) == 6  # the first 2 of each
+    assert ev.seed_demo(by["stack_two"][0].recording).tendon.max() > 0.08  # the grasp pulls 80 mm
+    # executed: the paper's transport of push_red to its target_1, judged by the physics
+    rec = ev.run_trial(t, "paper")
+    assert rec["recording"] == "push_red" and rec["target"] == t.target and rec["sim_s"] > 20
+    assert rec["reason"] and not rec["reason"].startswith("refused"), rec["reason"]
+    assert rec["contact_mm"] is not None and rec["contact_mm"] < 15, rec
+    # refused by preflight (out of the task's workspace): a record with the reason
+    rec = ev.run_trial(by["dynamic_grasp"][0], "paper")
+    assert rec["success"] is False and rec["reason"].startswith("refused: preflight: workspace box"), rec["reason"]
 
 
 def test_a_trial_whose_look_fails_is_a_record_not_the_end_of_the_sweep(monkeypatch, tmp_path):

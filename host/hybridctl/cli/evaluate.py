@@ -39,6 +39,12 @@ def _eval_types():
     "--scenes", "scenes_file", type=click.Path(dir_okay=False), help="a JSON list of scenes to run instead of sampled ones"
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="the scene sampling's seed")
+@click.option(
+    "--data",
+    "data_dir",
+    type=click.Path(file_okay=False),
+    help="the seed protocol's recordings: a folder of <recording>/demo.npz and keypoints.json",
+)
 @click.option("-o", "--out", default="eval-results.jsonl", show_default=True, type=click.Path(dir_okay=False))
 @click.option("--workers", type=click.IntRange(0, 256), default=0, help="worker processes (0: one per core)")
 @click.option("--plots", "plots_dir", type=click.Path(file_okay=False), help="write the paper's plots (PNG) to this folder")
@@ -47,7 +53,7 @@ def _eval_types():
 )
 @_live_option
 @errors_as_click(_eval_types)
-def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, plots_dir, ray_address, live):
+def eval_cmd(protocols, trials, variants, scenes_file, seed, data_dir, out, workers, plots_dir, ray_address, live):
     """Run the paper's experiments in the physics rig and print them beside the paper's figures.
 
     Each trial is taught (once per task), transported and executed in lockstep simulated
@@ -69,7 +75,7 @@ def eval_cmd(protocols, trials, variants, scenes_file, seed, out, workers, plots
         raise click.BadParameter(f"{', '.join(bad)}: one of {', '.join(ev.VARIANTS)}", param_hint="--variant")
     all_trials = []
     for p in protocols:
-        all_trials += ev.trials_for(p, trials, seed, scenes_file)
+        all_trials += ev.trials_for(p, trials, seed, scenes_file, data_dir)
     click.echo(
         f"eval: {', '.join(protocols)}: {len(all_trials)} trial(s) x {len(variants)} variant(s) "
         f"({', '.join(variants)}) -> {out}; teaching each task once first",

@@ -105,8 +105,11 @@ class Trace:
 class Lockstep:
     """One scene's world, board and host on one simulated clock (see the module's text)."""
 
-    def __init__(self, task: Task, scene: Scene, seed: int = 0, rigid_tool: bool = False) -> None:
+    def __init__(
+        self, task: Task, scene: Scene, seed: int = 0, rigid_tool: bool = False, params: dict[str, int] | None = None
+    ) -> None:
         self.task = task
+        self.params = dict(params or {})  # the board's parameters set at connect (PARAM_SET), by name
         self.scene = scene
         self.tcp = np.asarray(task.tcp_m, dtype=float)
         self.world = PhysicsWorld(world_spec(task, scene))
@@ -243,6 +246,13 @@ class Lockstep:
         for pid in range(m["n_params"]):
             v = self.command("PARAM_GET", ("PARAM_VALUE",), param_id=pid)
             self.param_ids[v["name"]] = pid
+        for name, value in self.params.items():
+            self.set_param(name, value)
+
+    def set_param(self, name: str, value: int) -> None:
+        if name not in self.param_ids:
+            raise LockstepError(f"the firmware has no parameter {name!r}: one of {', '.join(self.param_ids)}")
+        self.command("PARAM_SET", param_id=self.param_ids[name], value=int(value))
 
     def get_param(self, name: str) -> int:
         return int(self.command("PARAM_GET", ("PARAM_VALUE",), param_id=self.param_ids[name])["value"])
@@ -439,15 +449,18 @@ def execute(
     perceive: Callable[[list[Keypoint]], list[Keypoint]] | None = None,
     settle_s: float = 1.0,
     live=None,
+    look: bool = True,
 ) -> Execution:
     """Look, plan (`plan_fn(targets, the board's tendon limits)` -> (plan, "") or (None, why
     it was refused)), approach, enter RUN, stream the plan at the task's rate, hold, let the
     world settle, judge. `live`: a live view (live.py) shown the arm, the objects, the
     targets, the plan and the tool as the trial goes (stamped with the wall clock: the
-    simulated clock starts again each trial; what it shows changes nothing here)."""
+    simulated clock starts again each trial; what it shows changes nothing here). Without
+    `look` the targets are what `perceive([])` says (the seed protocol's: where the
+    platform's camera saw the objects)."""
     rec = _live_recorder(ls, live)
     ls.connect()
-    targets = ls.look_and_detect()
+    targets = ls.look_and_detect() if look else []
     if perceive is not None:
         targets = perceive(targets)
     if rec is not None:

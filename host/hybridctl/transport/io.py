@@ -24,6 +24,11 @@ CSV_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw", "l1", "l2")
 OUT_COLUMNS = CSV_COLUMNS + ("sigma_m",)
 TICKS_PER_TURN = 4096  # Dynamixel MX/X series (e-manual: Present Position, 0.088 deg/tick)
 DEFAULT_PULLEY_RADIUS_M = 0.01
+# The platform's servos count down as they pull: in every seed recording the grasp winds
+# both 4000-6600 ticks below their start (60-100 mm of cable), and the few hundred above it
+# are the slack let out after. This project's tendon references are positive when pulled
+# (the firmware, PROTOCOL.md), so a seed recording's ticks are read with this sign.
+SEED_TICK_SIGN = -1.0
 
 
 def _numbers(v: Any, n: int) -> np.ndarray | None:
@@ -150,13 +155,19 @@ def load_demo(
         pos = np.asarray(d["position_m"], dtype=float)
         wxyz = np.asarray(d["orientation_wxyz"], dtype=float)
         quat = np.column_stack([wxyz[:, 1:], wxyz[:, :1]])
-        tendon = np.asarray(d["tendon_ticks"], dtype=float) * (2 * math.pi * pulley_radius_m / TICKS_PER_TURN)
+        tendon = np.asarray(d["tendon_ticks"], dtype=float) * (SEED_TICK_SIGN * 2 * math.pi * pulley_radius_m / TICKS_PER_TURN)
         t = np.arange(len(pos)) / float(rate)
         if source is None:
             kp = os.path.join(os.path.dirname(path), "keypoints.json")
             source = load_keypoints(kp, source=True) if os.path.exists(kp) else []
         return Demo(
-            t, pos, quat, tendon, source, name, {"format": "seed-npz", "rate_hz": rate, "pulley_radius_m": pulley_radius_m}
+            t,
+            pos,
+            quat,
+            tendon,
+            source,
+            name,
+            {"format": "seed-npz", "rate_hz": rate, "pulley_radius_m": pulley_radius_m, "tick_sign": SEED_TICK_SIGN},
         )
     if ext == ".csv":
         try:
