@@ -671,6 +671,32 @@ def table(records: list[dict]) -> str:
         lines.append("why trials failed (count):")
         for why, c in sorted(reasons.items(), key=lambda x: -x[1])[:8]:
             lines.append(f"  {c:4d}  {why}")
+    seeds = [r for r in records if r.get("recording")]
+    if seeds:
+        lines.append(_seed_table(seeds))
+    return "\n".join(lines)
+
+
+def _seed_table(records: list[dict]) -> str:
+    """The seed protocol per trial and variant: ok / fail / refused, and the contact error
+    against the paper's re-targeted points (mm)."""
+    variants = sorted({r["variant"] for r in records})
+    cells: dict[tuple[str, str], dict[str, str]] = {}
+    for r in records:
+        state = "ok" if r["success"] else "refused" if r["reason"].startswith("refused") else "fail"
+        mm = f"{r['contact_mm']:.1f}" if r.get("contact_mm") is not None else "-"
+        cells.setdefault((r["recording"], r["target"]), {})[r["variant"]] = f"{state} {mm}"
+
+    def order(key: tuple[str, str]) -> tuple[str, int, str]:
+        rec, target = key
+        digits = "".join(c for c in target if c.isdigit())
+        return rec, int(digits) if digits else -1, target
+
+    lines = ["the platform's recordings, per trial (ok / fail / refused, then contact mm to the paper's t_i):"]
+    lines.append(f"  {'recording':14s} {'target':10s} " + " ".join(f"{v:>14s}" for v in variants))
+    for key in sorted(cells, key=order):
+        row = cells[key]
+        lines.append(f"  {key[0]:14s} {key[1]:10s} " + " ".join(f"{row.get(v, ''):>14s}" for v in variants))
     return "\n".join(lines)
 
 

@@ -5,6 +5,7 @@ the physics rig in lockstep simulated time."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -172,8 +173,14 @@ def test_the_seed_protocol_runs_the_platforms_recordings_to_their_targets(seed_d
     assert rec["reason"] and not rec["reason"].startswith("refused"), rec["reason"]
     assert rec["contact_mm"] is not None and rec["contact_mm"] < 15, rec
     # refused by preflight (out of the task's workspace): a record with the reason
-    rec = ev.run_trial(by["dynamic_grasp"][0], "paper")
-    assert rec["success"] is False and rec["reason"].startswith("refused: preflight: workspace box"), rec["reason"]
+    refused = ev.run_trial(by["dynamic_grasp"][0], "paper")
+    assert refused["success"] is False and refused["reason"].startswith("refused: preflight: workspace box"), refused
+    # the table per trial and variant
+    text = ev.table([rec, refused])
+    assert "the platform's recordings, per trial" in text
+    assert re.search(r"push_red\s+target_1\s+fail \d+\.\d", text) and re.search(r"dynamic_grasp\s+target_0\s+refused -", text), (
+        text
+    )
 
 
 def test_a_trial_whose_look_fails_is_a_record_not_the_end_of_the_sweep(monkeypatch, tmp_path):
