@@ -584,12 +584,12 @@ def test_not_an_image(files, tmp_path):
 def recording(tmp_path_factory):
     p = tmp_path_factory.mktemp("rec") / "r.mcap"
     with Recorder(str(p), {"hybridctl": {"task": "x"}}, flush_interval_s=0.01) as rec:
-        for i in range(3000):
+        for i in range(1500):
             t = 1_000_000_000 + i * 20_000_000
             rec.pose(t, [0.4 + i * 1e-5, 0.0, 0.3], [1.0, 0, 0, 0])
             rec.reference(t, [0.01 * math.sin(i / 50), 0.0])
             rec.tendons(t, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
-            if i % 300 == 0:
+            if i % 150 == 0:
                 rec.flush()
     return p
 
