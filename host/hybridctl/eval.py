@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from .demos import load_demo
 from .perception.tags import PerceptionError
 from .recording import LiveOnly
 from .sim import lockstep as ls
@@ -35,7 +36,8 @@ from .sim.outcomes import Outcome
 from .sim.scene import Scene, demo_scene, random_scene
 from .task import Task
 from .task import load as load_task
-from .transport.core import Demo, Keypoint
+from .transport.core import Demo, Keypoint, Options, match_keypoints, nearest_samples, retarget
+from .transport.io import load_keypoints
 
 # ---- variants ----------------------------------------------------------------------------
 
@@ -254,8 +256,6 @@ def _yaw_deg(q_xyzw) -> float:
 def seed_trials(data_dir: str | None, n: int | None = None, seed: int = 0) -> list[Trial]:
     """Each recording's recorded targets (the first n of each) as trials: the objects where
     the targets were seen, the recording's own demonstration to transport."""
-    from .transport.io import load_keypoints
-
     if not data_dir:
         raise EvalError(
             "the seed protocol runs the platform's own recordings: give --data DIR, the folder that holds "
@@ -378,9 +378,6 @@ _SEED_DEMOS: dict[str, Demo] = {}
 def seed_demo(folder: str) -> Demo:
     """A recording's demonstration with its source keypoints (once per process)."""
     if folder not in _SEED_DEMOS:
-        from .demos import load_demo
-        from .transport.io import load_keypoints
-
         kp = load_keypoints(os.path.join(folder, "keypoints.json"), source=True)
         _SEED_DEMOS[folder] = load_demo(os.path.join(folder, "demo.npz"), kp, rate=SEED_RATE_HZ)
     return _SEED_DEMOS[folder]
@@ -392,8 +389,6 @@ def paper_contact_error_m(demo: Demo, targets: list[Keypoint], trace: ls.Trace, 
     its height), at the plan times of those points; the largest; NaN where the run ended
     before one. The seed protocol's measure of the transport: its recordings have no
     demonstrator's contact steps."""
-    from .transport.core import Options, match_keypoints, nearest_samples, retarget
-
     if not trace.t:
         return math.nan
     pairs = match_keypoints(demo.source, targets)
@@ -434,8 +429,6 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
     v = VARIANTS[variant]
     recorded: list[Keypoint] | None = None
     if trial.recording:  # the seed protocol: the recording's demonstration, to its recorded targets
-        from .transport.io import load_keypoints
-
         demo = seed_demo(trial.recording)
         recorded = load_keypoints(os.path.join(trial.recording, "keypoints.json"), trial=trial.target)
     else:
