@@ -595,7 +595,13 @@ def _taught_all(names: list[str], workers: int) -> dict[str, Demo]:
 
 
 def _results(todo: list[tuple[Trial, str]], demos: dict[str, Demo], workers: int, ray_address: str | None) -> Iterator[dict]:
-    jobs = [(t, v, demos) for t, v in todo]
+    def length(tv: tuple[Trial, str]) -> float:
+        # the longest demonstrations first, so that two workers end together (the results
+        # file is rewritten in trial order at the end, whatever order they came in)
+        d = demos.get(tv[0].task) if not tv[0].recording else None
+        return -float(d.t[-1] - d.t[0]) / tv[0].extra.get("speed", 1.0) if d is not None and len(d.t) else 0.0
+
+    jobs = [(t, v, demos) for t, v in sorted(todo, key=length)]
     if not jobs:
         return
     if ray_address:
