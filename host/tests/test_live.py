@@ -52,9 +52,9 @@ def test_outlines_are_drawn_into_the_image():
 
 
 def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothing(tmp_path):
-    """A demo on the physics rig (teach and one run of the stacking skill) served live: a
-    client subscribed to every channel gets the recording's topics at their rates,
-    decodable as the advertised ROS 2 types, the 3-D scene with the soft arm and the cups,
+    """A demo on the physics rig (teach and one run of the dynamic grasp, the shortest skill)
+    served live: a client subscribed to every channel gets the recording's topics at their rates,
+    decodable as the advertised ROS 2 types, the 3-D scene with the soft arm and the object,
     and the camera image; a second client that subscribes and never reads again does not
     stop the demo. And the run's row carries the physics' judgement (issue 15, item 6): its
     outcome and reason, a success only if the judge says so."""
@@ -79,7 +79,9 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
             self.rig.live = None
 
     try:
-        ok, rows = demo(load("stack"), str(tmp_path), runs=1, seed=3, echo=lambda *_: None, plots=False, physics=True, live=Open)
+        ok, rows = demo(
+            load("dynamic_grasp"), str(tmp_path), runs=1, seed=3, echo=lambda *_: None, plots=False, physics=True, live=Open
+        )
     finally:
         for c in clients:
             c.close()
@@ -87,9 +89,9 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
             v.close()
     assert len(rows) == 1 and rows[0].index == 1 and not rows[0].note, rows  # the run went through
     row = rows[0]
-    assert row.outcome.startswith(("success", "failure")) and "cup" in row.outcome, row.outcome
+    assert row.outcome.startswith(("success", "failure")) and "object" in row.outcome, row.outcome
     assert ok == row.ok and (row.ok is False or row.outcome.startswith("success"))
-    assert json.loads((tmp_path / "stack-results.json").read_text())[0]["outcome"] == row.outcome
+    assert json.loads((tmp_path / "dynamic_grasp-results.json").read_text())[0]["outcome"] == row.outcome
 
     fast = clients[0]
     assert fast.info.get("name") == "hybridctl"
@@ -111,14 +113,14 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
     assert msg.header.frame_id == "panda_link0" and 0.0 < msg.pose.position.z < 1.0
     # the rates: 50 Hz poses (their own stamps), the scene at up to 10 Hz, images at up to 2 Hz
     stamps = np.array([ns for _t, ns, _p in poses]) / 1e9
-    assert len(stamps) > 1000  # teach (15 s) and the run (15 s) at 50 Hz
+    assert len(stamps) > 500  # teach (7 s) and the run (5 s at speed 1.5) at 50 Hz
     assert 0.018 <= float(np.median(np.diff(stamps))) <= 0.022
     scenes = fast.got["/scene"]
     arrivals = [t for t, _ns, _p in scenes]
     assert len(arrivals) >= 10 and len(arrivals) / (arrivals[-1] - arrivals[0]) <= 11
     assert topics["/scene"]["schemaName"] == "foxglove.SceneUpdate"
     last = scenes[-1][2]
-    for entity in (b"table", b"tool_path", b"plan", b"soft_arm", b"large_cup", b"small_cup", b"tag_13"):
+    for entity in (b"table", b"tool_path", b"plan", b"soft_arm", b"object", b"tag_14"):
         assert entity in last, entity  # the entities' ids, as the protobuf carries them
     imgs = [t for t, _ns, _p in fast.got["/camera/image"]]
     assert len(imgs) >= 2 and len(imgs) / max(imgs[-1] - imgs[0], 1e-3) <= 2.5

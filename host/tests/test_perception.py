@@ -323,17 +323,16 @@ def test_realsense_recording_plays_back_through_the_real_pipeline(tmp_path):
     assert sorted(k["tag_id"] for k in json.loads(r.stdout)) == [5, 6]
 
 
-@pytest.mark.timeout(900)  # a hang guard: tagCircle49h12's decode table alone takes 15-40 s to build here
+@pytest.mark.timeout(600)  # a hang guard
 def test_detectors_can_be_created_and_destroyed_without_heap_corruption():
     # pupil-apriltags frees the families before the detector (see tags.make_detector);
     # glibc's own heap checks catch the corruption in a child process if it comes back.
-    # Nine detectors of four families, the largest (tagCircle49h12, whose table takes most
-    # of the time) once
+    # The families this system makes detectors of: tag36h11 and the probes' (tags.OTHER_FAMILIES)
     code = (
         "import gc, numpy as np\n"
-        "from hybridctl.perception.tags import make_detector\n"
+        "from hybridctl.perception.tags import OTHER_FAMILIES, make_detector\n"
         "img = np.full((120, 160), 110, np.uint8)\n"
-        "for fam in ('tag16h5', 'tag36h11', 'tagCircle49h12') + ('tag16h5', 'tag36h11', 'tag25h9') * 2:\n"
+        "for fam in (('tag36h11',) + OTHER_FAMILIES) * 2:\n"
         "    d = make_detector(families=fam); d.detect(img); del d; gc.collect()\n"
         "print('ok')\n"
     )
