@@ -394,14 +394,12 @@ def paper_contact_error_m(demo: Demo, targets: list[Keypoint], trace: ls.Trace, 
     pairs = match_keypoints(demo.source, targets)
     nearest = nearest_samples(demo.pos, pairs)
     _S, T = retarget(demo.pos, pairs, Options(linear="translation", offset_frame="world"), nearest=nearest)
-    t = np.array(trace.t)
     errs = []
     for k, i in enumerate(nearest):
-        tau = float(demo.t[int(i)] - demo.t[0]) / speed
-        if tau > t[-1]:
+        p = trace.pos_at(float(demo.t[int(i)] - demo.t[0]) / speed)
+        if p is None:
             return math.nan
-        j = int(np.argmin(np.abs(t - tau)))
-        errs.append(float(np.linalg.norm(trace.pos[j] - T[k])))
+        errs.append(float(np.linalg.norm(p - T[k])))
     return max(errs)
 
 

@@ -101,6 +101,13 @@ class Trace:
         self.ref_m.append(np.array(state["ref_um"], dtype=float) / 1e6)
         self.len_m.append(np.array(state["len_um"], dtype=float) / 1e6)
 
+    def pos_at(self, tau: float) -> np.ndarray | None:
+        """The tool's position at the period nearest plan time tau; None past the end (the
+        run ended before it) or with nothing traced."""
+        if not self.t or tau > self.t[-1]:
+            return None
+        return self.pos[int(np.argmin(np.abs(np.asarray(self.t) - tau)))]
+
 
 class Lockstep:
     """One scene's world, board and host on one simulated clock (see the module's text)."""
@@ -373,14 +380,12 @@ def contact_error_m(task: Task, demo: Demo, scene: Scene, trace: Trace, speed: f
     whatever the physics made of it."""
     if not trace.t:
         return math.nan
-    t = np.array(trace.t)
     errs = []
     for t_demo, i in demo.meta.get("contacts", []):
-        tau = t_demo / speed
-        if tau > t[-1]:
+        p = trace.pos_at(t_demo / speed)
+        if p is None:
             return math.nan
-        k = int(np.argmin(np.abs(t - tau)))
-        errs.append(float(np.linalg.norm(trace.pos[k] - step_target(task, scene, task.sim_steps[int(i)]))))
+        errs.append(float(np.linalg.norm(p - step_target(task, scene, task.sim_steps[int(i)]))))
     return max(errs) if errs else math.nan
 
 
