@@ -115,13 +115,25 @@ def demo(
             d = read_demo(demo_path)
             if plots:
                 plot_recording(demo_path, os.path.join(out_dir, f"{task.name}-demo.png"))
-            for i in range(runs):
-                scene = random_scene(task, rng)
-                rig.set_scene(scene)
-                rows.append(_run_one(rig, task, tr, d, scene, i + 1, out_dir, plots))
+            _run_scenes(rig, task, tr, d, rng, runs, out_dir, plots, rows)
     finally:
         _report(task, rows, runs, out_dir, time.perf_counter() - t0, echo)
     return all(r.ok for r in rows) and len(rows) == runs, rows
+
+
+def _run_scenes(rig: SimRig, task: Task, tr, d, rng, runs: int, out_dir: str, plots: bool, rows: list[RunRow]) -> None:
+    """The demo's runs, each in a new random scene, their rows appended as they end."""
+    for i in range(runs):
+        scene = random_scene(task, rng)
+        rig.set_scene(scene)
+        row = _run_one(rig, task, tr, d, scene, i + 1, out_dir, plots)
+        rows.append(row)
+        if rig.board.state().mode == "FAULT":
+            try:  # the run ended safely (arm holding, tendons in HOLD): the next starts from a clear board
+                rig.board.clear_fault()
+            except BoardError as e:  # a servo that must cool first, say: no further run can start
+                row.note += f"; the fault stays ({e}), so the demo stops here"
+                return
 
 
 def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, plots: bool) -> RunRow:
@@ -133,9 +145,6 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
         why = "; ".join(f.message for f in rep.failures) if rep is not None and rep.failures else str(e)
         return RunRow(index, scene.to_json(), [], math.nan, math.nan, 0, [], e.result.t_transport_ms, False, f"refused: {why}")
     except ENDED as e:
-        # the run ended safely (arm holding, tendons in HOLD); the next scene starts from a clear board
-        if rig.board.state().mode == "FAULT":
-            rig.board.clear_fault()
         return RunRow(index, scene.to_json(), [], math.nan, math.nan, 0, [], math.nan, False, f"ended: {e}")
     assert r.actual is not None and r.t_exec is not None and r.loop is not None and r.transport is not None
     errs = contact_errors(task, tr, r.actual, r.t_exec, task.speed, scene)

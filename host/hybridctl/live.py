@@ -536,6 +536,7 @@ class Subscriber:
         self.subs: dict[int, int] = {}  # subscription id -> channel id
         self.got: dict[str, list[tuple[float, int, bytes]]] = {}
         self.info: dict = {}
+        self.ended = ""  # what ended the client's reading before close, if anything did
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, name="live-subscriber", daemon=True)
         self._t.start()
@@ -568,8 +569,8 @@ class Subscriber:
                     sid, t_ns = struct.unpack_from("<IQ", m, 1)
                     topic = self.channels[self.subs[sid]]["topic"]
                     self.got.setdefault(topic, []).append((time.monotonic(), t_ns, bytes(m[13:])))
-        except Exception:  # the connection closed: what arrived stays
-            pass
+        except Exception as e:  # the connection closed: what arrived stays, and why it ended
+            self.ended = f"{type(e).__name__}: {e}"
 
     def close(self) -> None:
         self._stop.set()

@@ -106,6 +106,7 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
             dec = generate_dynamic(ch["schemaName"], ch["schema"])[ch["schemaName"]]
             for _t, _ns, payload in fast.got.get(topic, []):
                 dec(payload)
+    assert "/tool/pose" in fast.got, ({t: len(v) for t, v in fast.got.items()}, fast.ended)
     poses = fast.got["/tool/pose"]
     msg = generate_dynamic("geometry_msgs/msg/PoseStamped", MSGDEFS["geometry_msgs/msg/PoseStamped"])[
         "geometry_msgs/msg/PoseStamped"

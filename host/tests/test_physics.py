@@ -271,6 +271,27 @@ def test_a_dropped_object_is_seen_as_picked_and_dropped():
     assert pick_and_place(w, watch, "red", "goal").score == 0.0 and "never left the table" in grasped(w, watch, "red").reason
 
 
+def test_a_run_whose_physics_diverged_is_not_judged_by_where_the_objects_are():
+    """MuJoCo answers a diverged state (NaN or huge accelerations) by resetting the world to
+    its start, where a cylinder may well stand on its goal: the judge says the run's physics
+    diverged instead of scoring the reset world."""
+    from hybridctl import task as T
+    from hybridctl.sim.outcomes import Watch, judge
+
+    w = _world(P.MarkerSpec("goal", 0.6, 0.2), P.CylinderSpec("red", 0.6, 0.2))
+    task = T.load("pull")
+    task.sim_outcome = ("pulled", ["red", "goal"])
+    watch = Watch()
+    watch.see(w, 0.0)
+    assert judge(task, w, watch).ok  # on its goal
+    w.data.qvel[-1] = float("nan")  # the cylinder's spin: a diverged state
+    w.run(0.002)
+    assert w.diverged() == 1
+    o = judge(task, w, watch)
+    assert not o.ok and "the physics diverged during the run" in o.reason, o.reason
+    assert judge(task, w, Watch()).ok is False  # a watch first seeing it after the fact is not fooled either
+
+
 def test_the_narrow_opening_is_judged_by_the_way_the_object_went():
     from hybridctl.sim.outcomes import Watch, through_opening
 

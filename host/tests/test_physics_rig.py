@@ -40,3 +40,42 @@ def test_the_camera_sees_the_tags_where_the_physics_has_the_objects():
 
 
 # `hybridctl demo --physics`, each run judged by the objects: tests/test_live.py (the same demo, served live)
+
+
+def test_a_new_scene_with_the_tendons_pulled_keeps_the_arm_as_its_cables_hold_it():
+    """A scene set while the tendons are pulled (a taught grasp ends closed, and the next run's
+    scene follows): the arm keeps the curl its cables hold it in; it is not put straight
+    against cables 40 mm short, whose tension (tens to thousands of newtons) back-drove the
+    servos into overheating and made the solver diverge (CI, issue 13)."""
+    from hybridctl.sim.scene import random_scene
+
+    task = load("dynamic_grasp")
+    with PhysicsRig(task, demo_scene(task)) as rig:
+        rig.board.set_mode("RUN")
+
+        def stream(seconds: float) -> float:
+            """Stream a 40 mm pull on both tendons at 50 Hz; the largest tension seen."""
+            most = 0.0
+            end = time.perf_counter() + seconds
+            while time.perf_counter() < end:
+                rig.board.send_ref(40_000, 40_000)
+                with rig.bus.lock:
+                    most = max(most, float(rig.world.tension().max()))
+                time.sleep(0.02)
+            return most
+
+        stream(2.0)
+        s = rig.board.state()
+        assert min(s.fields["len_um"]) > 35_000, s.fields  # pulled in: the arm is curled
+        with rig.bus.lock:
+            by = [rig.world.model.joint(f"by{i}").qposadr[0] for i in range(rig.world.spec.arm.segments)]
+            curl = float(np.degrees(rig.world.data.qpos[by].sum()))
+        assert curl > 180, curl
+        rig.set_scene(random_scene(task, np.random.default_rng(1)))
+        most = stream(1.0)
+        s = rig.board.state()
+        with rig.bus.lock:
+            curl_after = float(np.degrees(rig.world.data.qpos[by].sum()))
+        assert most < 10.0, most  # what a free curled arm takes, not a straightened one's
+        assert s.mode == "RUN" and s.fields["fault"] == 0 and not any(s.fields["servo_err"]), s.fields
+        assert curl_after == pytest.approx(curl, abs=30), (curl, curl_after)

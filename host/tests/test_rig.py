@@ -293,3 +293,28 @@ def test_a_run_whose_look_misses_a_tag_is_a_row_of_the_demo_not_its_end(monkeypa
     task = T.load("stack")
     row = demo_mod._run_one(rig, task, None, None, demo_scene(task), 3, str(tmp_path), False)
     assert not row.ok and row.index == 3 and row.note == "ended: tag(s) [14] not seen in 5 frame(s)"
+
+
+def test_a_fault_the_board_will_not_clear_ends_the_demo_with_its_reason(monkeypatch, tmp_path):
+    """A run ends in FAULT and the board refuses to clear it (a servo still too hot, as on a
+    CI machine once): the row says so and the demo stops there with its rows, rather than
+    dying of the refusal or starting runs a faulted board must refuse."""
+    from types import SimpleNamespace
+
+    from hybridctl import demo as demo_mod
+    from hybridctl.board import BoardError
+
+    def ended(rig, task, tr, d, scene, index, out_dir, plots):
+        return demo_mod.RunRow(index, {}, [], np.nan, np.nan, 0, [], np.nan, False, "ended: the board left the run: FAULT")
+
+    def refuse():
+        raise BoardError("the board refused CLEAR_FAULT: SERVO_CHECK_FAILED: servo 2 reports overheating")
+
+    monkeypatch.setattr(demo_mod, "_run_one", ended)
+    rig = SimpleNamespace(
+        board=SimpleNamespace(state=lambda: SimpleNamespace(mode="FAULT"), clear_fault=refuse), set_scene=lambda s: None
+    )
+    rows: list = []
+    demo_mod._run_scenes(rig, T.load("stack"), None, None, np.random.default_rng(0), 5, str(tmp_path), False, rows)
+    assert len(rows) == 1, rows
+    assert "servo 2 reports overheating" in rows[0].note and "the demo stops here" in rows[0].note, rows[0].note

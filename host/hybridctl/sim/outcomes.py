@@ -106,8 +106,11 @@ class Watch:
     off_since: dict[str, float | None] = field(default_factory=dict)
     dropped_at: dict[str, float] = field(default_factory=dict)
     path: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)  # (t, x, y)
+    diverged_before: int = -1  # the world's count of divergences when first seen (-1: not yet)
 
     def see(self, w: PhysicsWorld, t_s: float) -> None:
+        if self.diverged_before < 0:
+            self.diverged_before = w.diverged()
         for o in w.spec.objects:
             if isinstance(o, (MarkerSpec, WallsSpec)):
                 continue
@@ -182,6 +185,12 @@ def judge(task, w: PhysicsWorld, watch: Watch) -> Outcome:
     """The task's judge ([sim] outcome: its name and the objects it takes) on the world as it is."""
     if task.sim_outcome is None:
         return Outcome(False, 0.0, f"task {task.name!r} names no [sim] outcome to judge")
+    if w.diverged() > max(watch.diverged_before, 0):
+        return Outcome(
+            False,
+            0.0,
+            "the physics diverged during the run (MuJoCo reset the world): where the objects are says nothing of the skill",
+        )
     name, names = task.sim_outcome
     if name == "stacked":
         return stacked(w, names[0], names[1])

@@ -392,6 +392,20 @@ class PhysicsWorld:
         self.set_target(pos, quat_xyzw)
         self.set_pull(self.pull)
 
+    def still(self) -> None:
+        """Stop everything where it is: the flange, the arm in the shape its tendons hold it
+        in, the objects. (`place` puts the arm straight: with the tendons pulled that is tens
+        of millimetres against their cables, which the solver answers with kilonewtons.)"""
+        self.data.qvel[:] = 0
+        self.mj.mj_forward(self.model, self.data)
+
+    def diverged(self) -> int:
+        """How many times MuJoCo found the state diverged (a NaN or huge position, velocity or
+        acceleration) and reset the world to its start: the objects' places after one are
+        not the run's."""
+        W = self.mj.mjtWarning
+        return sum(int(self.data.warning[k].number) for k in (W.mjWARN_BADQPOS, W.mjWARN_BADQVEL, W.mjWARN_BADQACC))
+
     def lock_arm(self, stiffness_nm_rad: float = 100.0) -> None:
         """Make every hinge of the arm this stiff, twist too: the arm held by something that
         does not give (a servo pulling its tendon then stalls; a free twist would let the

@@ -180,12 +180,11 @@ class PhysicsRig(SimRig):
             self.watch.see(w, t_s)
 
     def set_scene(self, scene: Scene) -> None:
-        """A new scene: the objects put at its places at rest, the arm straight where the
-        flange is, a new watch."""
+        """A new scene: the objects put at its places, everything at rest, the arm in the
+        shape its tendons hold it in (a taught grasp ends with them pulled; straightened, the
+        arm would be that far against its cables), a new watch."""
         with self.bus.lock:
-            fl = self.robot.flange
-            pos, quat = fl[:2] if fl is not None else self._home_flange()
-            self.world.place(pos, quat)
+            self.world.still()
             for name, place in object_places(self.task, scene).items():
                 self.world.put(name, *place)
             self.seen.objects = {k: v.copy() for k, v in scene.objects.items()}
