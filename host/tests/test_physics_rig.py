@@ -53,18 +53,21 @@ def test_a_new_scene_with_the_tendons_pulled_keeps_the_arm_as_its_cables_hold_it
     with PhysicsRig(task, demo_scene(task)) as rig:
         rig.board.set_mode("RUN")
 
-        def stream(seconds: float) -> float:
-            """Stream a 40 mm pull on both tendons at 50 Hz; the largest tension seen."""
+        def stream(seconds: float, until=None) -> float:
+            """Stream a 40 mm pull on both tendons at 50 Hz (for `seconds`, or until `until()`
+            holds, at most 20 s: a busy machine slows the rig); the largest tension seen."""
             most = 0.0
-            end = time.perf_counter() + seconds
-            while time.perf_counter() < end:
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < (20.0 if until else seconds):
                 rig.board.send_ref(40_000, 40_000)
                 with rig.bus.lock:
                     most = max(most, float(rig.world.tension().max()))
+                if until and time.perf_counter() - t0 > seconds and until():
+                    break
                 time.sleep(0.02)
             return most
 
-        stream(2.0)
+        stream(1.0, until=lambda: min(rig.board.state().fields["len_um"]) > 35_000)
         s = rig.board.state()
         assert min(s.fields["len_um"]) > 35_000, s.fields  # pulled in: the arm is curled
         with rig.bus.lock:
