@@ -75,10 +75,10 @@ def test_a_new_scene_with_the_tendons_pulled_keeps_the_arm_as_its_cables_hold_it
             curl = float(np.degrees(rig.world.data.qpos[by].sum()))
         assert curl > 180, curl
         rig.set_scene(random_scene(task, np.random.default_rng(1)))
+        with rig.bus.lock:  # the scene set, the arm as it was (a few ms of physics later)
+            curl_set = float(np.degrees(rig.world.data.qpos[by].sum()))
+        assert curl_set == pytest.approx(curl, abs=10), (curl, curl_set)
         most = stream(1.0)
         s = rig.board.state()
-        with rig.bus.lock:
-            curl_after = float(np.degrees(rig.world.data.qpos[by].sum()))
         assert most < 10.0, most  # what a free curled arm takes, not a straightened one's
         assert s.mode == "RUN" and s.fields["fault"] == 0 and not any(s.fields["servo_err"]), s.fields
-        assert curl_after == pytest.approx(curl, abs=30), (curl, curl_after)
