@@ -45,6 +45,20 @@ LIVE_TOPICS = (
     "/scene",
     "/camera/image",
 )
+# the recording's topics that every rig publishes, by message type: their channels are made
+# when the server starts, before any client can connect, so that a client finds them in the
+# first advertisement it gets. (A channel made while a client was connecting was once refused
+# to that client's subscription as "unknown channel" by the SDK, on a busy machine: the
+# client then never got that topic.) Keypoint channels, one per tag seen, are made as the
+# tags are seen.
+FIXED_TOPICS = {
+    "/tool/pose": "geometry_msgs/msg/PoseStamped",
+    "/tool/target": "geometry_msgs/msg/PoseStamped",
+    "/tendon/state": "sensor_msgs/msg/JointState",
+    "/tendon/reference": "sensor_msgs/msg/JointState",
+    "/buttons": "sensor_msgs/msg/Joy",
+    "/events": "std_msgs/msg/String",
+}
 SCENE_HZ = 4.0
 IMAGE_HZ = 2.0
 QUEUE = 4000  # messages waiting at most (80 s of one 50 Hz topic): beyond, the oldest go
@@ -144,6 +158,8 @@ class _Publisher:
         self.world: list = []  # the physics rig's arm and objects, as plain data (sim/physics_rig.py)
         self._scene_ch = foxglove.channels.SceneUpdateChannel("/scene", context=self._ctx)
         self._image_ch = foxglove.channels.RawImageChannel("/camera/image", context=self._ctx)
+        for topic, schema in FIXED_TOPICS.items():
+            self._channel(topic, schema)
         self._image: tuple[int, Any, np.ndarray | None, list, Any, np.ndarray] | None = None
 
     def set_plan(self, pos: np.ndarray, sigma: np.ndarray, limit: float) -> None:
@@ -537,6 +553,7 @@ class Subscriber:
         self.got: dict[str, list[tuple[float, int, bytes]]] = {}
         self.info: dict = {}
         self.ended = ""  # what ended the client's reading before close, if anything did
+        self.status: list[str] = []  # what the server said to this client (its status messages)
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, name="live-subscriber", daemon=True)
         self._t.start()
@@ -565,9 +582,17 @@ class Subscriber:
                         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                         if self.slow:
                             self._stop.wait()  # subscribed, and then never reads again
+                    elif op["op"] == "unadvertise":
+                        for cid in op["channelIds"]:
+                            self.channels.pop(cid, None)
+                    elif op["op"] == "status":
+                        self.status.append(str(op.get("message", op)))
                 elif m[0] == 1:  # message data: opcode, subscription id u32, log time u64, payload
                     sid, t_ns = struct.unpack_from("<IQ", m, 1)
-                    topic = self.channels[self.subs[sid]]["topic"]
+                    ch = self.channels.get(self.subs[sid])
+                    if ch is None:  # unadvertised meanwhile
+                        continue
+                    topic = ch["topic"]
                     self.got.setdefault(topic, []).append((time.monotonic(), t_ns, bytes(m[13:])))
         except Exception as e:  # the connection closed: what arrived stays, and why it ended
             self.ended = f"{type(e).__name__}: {e}"

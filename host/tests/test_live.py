@@ -16,8 +16,8 @@ pytest.importorskip("websockets")
 from mcap_ros2._dynamic import generate_dynamic  # noqa: E402
 
 from hybridctl.demo import demo  # noqa: E402
-from hybridctl.live import LiveError, LiveView, Subscriber, draw_outline, parse_address  # noqa: E402
-from hybridctl.recording import MSGDEFS  # noqa: E402
+from hybridctl.live import FIXED_TOPICS, LiveError, LiveView, Subscriber, draw_outline, parse_address  # noqa: E402
+from hybridctl.recording import MSGDEFS, LiveOnly  # noqa: E402
 from hybridctl.task import load  # noqa: E402
 
 # foxglove-sdk 0.30 speaks the Foxglove WebSocket protocol under the subprotocol
@@ -106,7 +106,7 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
             dec = generate_dynamic(ch["schemaName"], ch["schema"])[ch["schemaName"]]
             for _t, _ns, payload in fast.got.get(topic, []):
                 dec(payload)
-    assert "/tool/pose" in fast.got, ({t: len(v) for t, v in fast.got.items()}, fast.ended)
+    assert "/tool/pose" in fast.got, ({t: len(v) for t, v in fast.got.items()}, fast.ended, fast.status)
     poses = fast.got["/tool/pose"]
     msg = generate_dynamic("geometry_msgs/msg/PoseStamped", MSGDEFS["geometry_msgs/msg/PoseStamped"])[
         "geometry_msgs/msg/PoseStamped"
@@ -127,6 +127,30 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
     assert len(imgs) >= 2 and len(imgs) / max(imgs[-1] - imgs[0], 1e-3) <= 2.5
     # nothing was lost between the rig and a client that reads
     assert views[0].dropped == 0, views[0].dropped
+
+
+def test_a_client_finds_the_rigs_topics_before_anything_is_published():
+    """The topics every rig publishes are advertised in the first advertisement a client
+    gets, before the rig sends anything, and their first message reaches it: a channel made
+    only when its first message came, while a client was connecting, was once refused to
+    that client's subscription on a busy machine, and the client never got that topic."""
+    v = LiveView("127.0.0.1:0")
+    client = Subscriber(v.url)
+    try:
+        deadline = time.monotonic() + 30
+        while len(client.subs) < len(FIXED_TOPICS) + 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        topics = {ch["topic"] for ch in client.channels.values()}
+        assert set(FIXED_TOPICS) | {"/scene", "/camera/image"} <= topics, sorted(topics)
+        time.sleep(0.3)  # the subscription reaches the server
+        LiveOnly(v).event(time.time_ns(), kind="hello")
+        while "/events" not in client.got and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        client.close()
+        v.close()
+    assert len(client.got.get("/events", [])) == 1, (client.got.keys(), client.status)
+    assert not client.status, client.status
 
 
 def test_the_layout_shows_the_topics_the_live_view_serves():
@@ -172,6 +196,7 @@ def test_an_evaluation_trial_is_seen_live_and_is_the_same_trial_unseen():
     last = client.got["/scene"][-1][2]
     for entity in (b"soft_arm", b"object", b"tool_path", b"plan"):
         assert entity in last, entity
+    assert "/events" in client.got, ({t: len(v) for t, v in client.got.items()}, client.ended, client.status)
     events = [
         generate_dynamic("std_msgs/msg/String", MSGDEFS["std_msgs/msg/String"])["std_msgs/msg/String"](p).data
         for *_, p in client.got["/events"]
