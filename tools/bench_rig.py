@@ -24,10 +24,14 @@ runs it from the look pose. Prints:
   * the time from `run` start (arm at its look pose) to the first motion command,
     which includes target detection (5 frames), transport and preflight.
 The baseline for the skew is the naive alternative, stamping each STATE when it is
-received, measured on the same samples.
+received, measured on the same samples. The baseline for the loops' jitter is the
+machine's own wake-up latency over the same time (tools/wakeprobe.py: a bare sleeper in a
+process of its own, at a real-time priority just above the loops'): the loops can be no
+steadier than the machine lets that be.
 """
 
 import argparse
+import json
 import multiprocessing
 import os
 import subprocess
@@ -50,6 +54,9 @@ from hybridctl.sim.physics_rig import PhysicsRig  # noqa: E402
 from hybridctl.sim.rig import SimRig  # noqa: E402
 from hybridctl.sim.scene import demo_scene, random_scene  # noqa: E402
 from hybridctl.teach import teach  # noqa: E402
+
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+import wakeprobe  # noqa: E402
 
 
 def _clients(url, out, stop):
@@ -102,6 +109,17 @@ def bench(load, physics=False, live=False):
         clients = [ctx.Process(target=_clients, args=(view.url, got_q, stop), daemon=True)]
         clients[0].start()
         time.sleep(2.0)  # connected before the teach begins
+    try:
+        prio = int(os.environ.get("HYBRIDCTL_RT_PRIORITY", "10"))
+    except ValueError:
+        prio = 10
+    probe = subprocess.Popen(
+        [sys.executable, os.path.join(ROOT, "tools", "wakeprobe.py"), "--seconds", "0", "--json"]
+        + ["--priority", str(prio + 1 if prio > 0 else 0)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     with tempfile.TemporaryDirectory() as d, rig_ as rig:
         dem = rig.demonstrator()
         tr = teach(rig, os.path.join(d, "demo.mcap"), dem)
@@ -118,6 +136,7 @@ def bench(load, physics=False, live=False):
             outcome = rig.outcome()
         rig.board.on_state.remove(states.append)
         zero = rig.emulator.board_zero_us
+    floor = json.loads(probe.communicate(timeout=30)[0] or "{}")  # stdin closed: it stops and reports
     if view is not None:
         stop.set()
         got, got_slow = got_q.get(timeout=30)
@@ -160,6 +179,7 @@ def bench(load, physics=False, live=False):
         "  run loop   50 Hz: period jitter %s ms, %d overruns in %d steps, %d stalls ridden out"
         % (pct_d(r.loop.jitter_ms), r.loop.overruns, r.loop.steps, len(r.stalls))
     )
+    print("    baseline, the machine's own wake-up latency meanwhile: " + wakeprobe.line(floor))
     tt = np.arange(demo.t[0], demo.t[-1], 0.02)
     x = np.column_stack([np.interp(tt, demo.t, demo.pos[:, k]) for k in range(3)])
     acc = float(np.linalg.norm(np.diff(x, 2, axis=0), axis=1).max() / 0.02**2)
@@ -185,6 +205,11 @@ def bench(load, physics=False, live=False):
     print(
         "  goals (p99 jitter <= 2 ms in teach and run, skew <= 2 ms, first motion <= 1 s): %s" % ("met" if ok else "NOT all met")
     )
+    if floor.get("late_2ms"):
+        print(
+            "  (meanwhile the machine itself woke a bare real-time sleeper more than 2 ms late %d times: "
+            "README, Troubleshooting, says why and what to do)" % floor["late_2ms"]
+        )
     return 0
 
 
