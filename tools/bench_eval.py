@@ -68,45 +68,84 @@ def main() -> int:
 
 
 def shares(trial, variant: str) -> None:
-    """Where one trial's time goes, from a profile of it (the profiler's own cost spread over
-    all): MuJoCo's step, the physics' Python (impedance, tensions, batching), the firmware
-    (its loop, the Dynamixel driver), the simulated board around it (UART, servos, clock),
-    the lockstep clock with the host's client of the link, the camera and detector, and
-    the rest (transport, plan, numpy)."""
-    import cProfile
-    import pstats
+    """Where one trial's CPU time goes, sampled: every millisecond of this process's CPU
+    time (SIGPROF; the kernel may fire it only at its scheduler tick, every few ms, which
+    makes fewer samples but no bias) the trial's code is classified by its innermost frame of ours or of a
+    library's: MuJoCo's step, the physics' Python (impedance, tensions, batching), the
+    firmware (its loop, the Dynamixel driver), the simulated board around it (UART,
+    servos, clock), the lockstep clock with the host's client of the link, the camera and
+    detector, and the rest (transport, plan, numpy). A deterministic profiler (cProfile)
+    charges every one of a trial's million small Python calls its own overhead and so
+    inflates the firmware's and the board's share against MuJoCo's (it gave MuJoCo 24 % of
+    a dynamic grasp, py-spy and this sampler about 40 %); sampling changes nothing in what it
+    measures. A trial runs in one thread, this one, where the signal's handler runs."""
+    import signal
 
     from hybridctl import eval as ev
 
-    pr = cProfile.Profile()
-    pr.enable()
-    ev.run_trial(trial, variant)
-    pr.disable()
-    groups = {
-        "MuJoCo step": 0.0,
-        "physics (Python)": 0.0,
-        "lockstep clock + host client": 0.0,
-        "firmware": 0.0,
-        "simulated board": 0.0,
-        "camera + detector": 0.0,
-    }
-    total = 0.0
-    for (path, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.items():  # type: ignore[attr-defined]
-        total += tt
-        if name.startswith("<built-in method mujoco"):
-            groups["MuJoCo step"] += tt
-        elif "/hybridctl/sim/physics" in path or "/hybridctl/sim/coupling" in path:
-            groups["physics (Python)"] += tt
-        elif "/hybridctl/sim/lockstep" in path or "/protocol/" in path:
-            groups["lockstep clock + host client"] += tt
-        elif "/firmware/" in path:
-            groups["firmware"] += tt
-        elif "/boardsim/" in path:
-            groups["simulated board"] += tt
-        elif "apriltags" in path or "/sim/camera" in path or "/sim/render" in path or "/perception/" in path:
-            groups["camera + detector"] += tt
-    groups["host, transport and the rest"] = total - sum(groups.values())
-    print("  where a trial's time goes (profiled): " + ", ".join(f"{k} {v / total:.0%}" for k, v in groups.items()))
+    counts: dict[str, int] = {}
+
+    def group(frame) -> str:
+        f = frame
+        while f is not None:
+            path = f.f_code.co_filename
+            if "/hybridctl/sim/physics" in path:
+                # the line that calls mj_step is MuJoCo's step (its C code has no frame)
+                return "MuJoCo step" if "mj_step(" in _line(path, f.f_lineno or 0) else "physics (Python)"
+            if "/hybridctl/sim/coupling" in path:
+                return "physics (Python)"
+            if "/firmware/" in path:
+                return "firmware"
+            if "/boardsim/" in path:
+                return "simulated board"
+            if "/hybridctl/sim/lockstep" in path or "/protocol/" in path:
+                return "lockstep clock + host client"
+            if "apriltags" in path or "/sim/camera" in path or "/sim/render" in path or "/perception/" in path:
+                return "camera + detector"
+            if "/hybridctl/" in path:
+                return "host, transport and the rest"
+            f = f.f_back  # numpy, the standard library: charged to their caller
+        return "host, transport and the rest"
+
+    def on_sample(_sig, frame) -> None:
+        g = group(frame)
+        counts[g] = counts.get(g, 0) + 1
+
+    old = signal.signal(signal.SIGPROF, on_sample)
+    signal.setitimer(signal.ITIMER_PROF, 0.001, 0.001)
+    try:
+        ev.run_trial(trial, variant)
+    finally:
+        signal.setitimer(signal.ITIMER_PROF, 0, 0)
+        signal.signal(signal.SIGPROF, old)
+    total = max(sum(counts.values()), 1)
+    order = (
+        "MuJoCo step",
+        "physics (Python)",
+        "lockstep clock + host client",
+        "firmware",
+        "simulated board",
+        "camera + detector",
+        "host, transport and the rest",
+    )
+    print(
+        f"  where a trial's CPU time goes ({total} samples of its CPU time): "
+        + ", ".join(f"{k} {counts.get(k, 0) / total:.0%}" for k in order)
+    )
+
+
+_lines: dict[str, list[str]] = {}
+
+
+def _line(path: str, lineno: int) -> str:
+    if path not in _lines:
+        try:
+            with open(path) as f:
+                _lines[path] = f.read().splitlines()
+        except OSError:
+            _lines[path] = []
+    src = _lines[path]
+    return src[lineno - 1] if 0 < lineno <= len(src) else ""
 
 
 if __name__ == "__main__":
