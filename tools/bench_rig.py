@@ -205,9 +205,9 @@ def bench(load, physics=False, live=False):
     print(
         "  goals (p99 jitter <= 2 ms in teach and run, skew <= 2 ms, first motion <= 1 s): %s" % ("met" if ok else "NOT all met")
     )
-    if floor.get("late_2ms"):
+    if floor.get("late_2ms") and max(r.loop.jitter_ms["p99"], tr.loop.jitter_ms["p99"]) > 2.0:
         print(
-            "  (meanwhile the machine itself woke a bare real-time sleeper more than 2 ms late %d times: "
+            "  (the loops' jitter: meanwhile the machine itself woke a bare real-time sleeper more than 2 ms late %d times; "
             "README, Troubleshooting, says why and what to do)" % floor["late_2ms"]
         )
     return 0
