@@ -129,27 +129,38 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
     assert views[0].dropped == 0, views[0].dropped
 
 
+def _wait_for(pred, seconds: float = 30.0) -> bool:
+    """pred() true within `seconds` (what a client gets takes as long as a busy machine makes it)."""
+    deadline = time.monotonic() + seconds
+    while not pred():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 def test_a_client_finds_the_rigs_topics_before_anything_is_published():
     """The topics every rig publishes are advertised in the first advertisement a client
-    gets, before the rig sends anything, and their first message reaches it: a channel made
-    only when its first message came, while a client was connecting, was once refused to
-    that client's subscription on a busy machine, and the client never got that topic."""
+    gets, before the rig sends anything, and what is then published on them reaches it: a
+    channel made only when its first message came, while a client was connecting, was once
+    refused to that client's subscription on a busy machine, and the client never got that
+    topic."""
     v = LiveView("127.0.0.1:0")
     client = Subscriber(v.url)
     try:
-        deadline = time.monotonic() + 30
-        while len(client.subs) < len(FIXED_TOPICS) + 2 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        _wait_for(lambda: len(client.subs) >= len(FIXED_TOPICS) + 2)
         topics = {ch["topic"] for ch in client.channels.values()}
         assert set(FIXED_TOPICS) | {"/scene", "/camera/image"} <= topics, sorted(topics)
-        time.sleep(0.3)  # the subscription reaches the server
-        LiveOnly(v).event(time.time_ns(), kind="hello")
-        while "/events" not in client.got and time.monotonic() < deadline:
-            time.sleep(0.05)
+
+        def got_one() -> bool:  # published until it arrives: when the subscription lands is the server's
+            LiveOnly(v).event(time.time_ns(), kind="hello")
+            return "/events" in client.got
+
+        _wait_for(got_one)
     finally:
         client.close()
         v.close()
-    assert len(client.got.get("/events", [])) == 1, (client.got.keys(), client.status)
+    assert client.got.get("/events"), (client.got.keys(), client.status)
     assert not client.status, client.status
 
 
@@ -186,8 +197,9 @@ def test_an_evaluation_trial_is_seen_live_and_is_the_same_trial_unseen():
     client = Subscriber(v.url)
     try:
         seen = ev.run_trial(trial, "replay", live=v)
+        # the record, published last, reaches the client (as long as the machine takes)
+        _wait_for(lambda: any(b'"kind": "trial"' in p for *_, p in client.got.get("/events", [])))
     finally:
-        time.sleep(0.5)  # the last scene and the record reach the client
         client.close()
         v.close()
     topics = {ch["topic"] for ch in client.channels.values()}
