@@ -33,18 +33,6 @@ from .geometry import quat_to_matrix
 from .recording import MSGDEFS
 
 DEFAULT_ADDRESS = "127.0.0.1:8765"
-# what the live view serves: the recording's topics (keypoints as /keypoints/tag_<id>), the
-# 3-D scene and the camera image; tools/hybridctl.foxglove-layout.json shows them
-LIVE_TOPICS = (
-    "/tool/pose",
-    "/tool/target",
-    "/tendon/state",
-    "/tendon/reference",
-    "/buttons",
-    "/events",
-    "/scene",
-    "/camera/image",
-)
 # the recording's topics that every rig publishes, by message type: their channels are made
 # when the server starts, before any client can connect, so that a client finds them in the
 # first advertisement it gets. (A channel made while a client was connecting was once refused
@@ -59,6 +47,9 @@ FIXED_TOPICS = {
     "/buttons": "sensor_msgs/msg/Joy",
     "/events": "std_msgs/msg/String",
 }
+# what the live view serves: the recording's topics (keypoints as /keypoints/tag_<id>), the
+# 3-D scene and the camera image; tools/hybridctl.foxglove-layout.json shows them
+LIVE_TOPICS = (*FIXED_TOPICS, "/scene", "/camera/image")
 SCENE_HZ = 4.0
 IMAGE_HZ = 2.0
 QUEUE = 4000  # messages waiting at most (80 s of one 50 Hz topic): beyond, the oldest go
