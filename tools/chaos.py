@@ -29,6 +29,8 @@ against the Panda's Cartesian limits. What must hold (issue 13): no command outs
 arm's limits; a stall shorter than the board's reference watchdog costs only time; a
 longer one, or a stalled board, ends with the arm holding, the board out of RUN, a message
 that says what stalled, and complete recordings. The exit code is 1 if any case breaks it.
+A case's recordings (demo.mcap, run.mcap in a temporary folder) are removed when it holds
+and kept, their folder printed on its row, when it breaks; --keep keeps every case's.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -226,7 +229,9 @@ def readable(path: str) -> str:
 # ---- one case ------------------------------------------------------------------------------------
 
 
-def run_case(name: str, seed: int, timeout_s: float = 240.0) -> dict:
+def run_case(name: str, seed: int, timeout_s: float = 240.0, keep: bool = False) -> dict:
+    """One case; its recordings (in the row's "out") are removed when it holds, unless keep,
+    and kept when it breaks."""
     rng = random.Random(f"{name}-{seed}")
     out = tempfile.mkdtemp(prefix=f"chaos-{name}-")
     spec = {"out": out, "seed": seed, "noise": [1e-4, 0.02] if name == "noise" else None}
@@ -286,6 +291,9 @@ def run_case(name: str, seed: int, timeout_s: float = 240.0) -> dict:
     in_run = bool(faults) and stop is not None and stop[2] in ("run", "stream")
     row["cmd"] = commanded_extremes(run_path, faults[0] if in_run else None) if row["run_rec"] == "whole" else {}
     row["violations"] = verdict(row)
+    row["out"], row["kept"] = out, bool(row["violations"]) or keep
+    if not row["kept"]:
+        shutil.rmtree(out, ignore_errors=True)
     return row
 
 
@@ -332,6 +340,8 @@ def fmt(row: dict) -> str:
     cmd = row.get("cmd") or {}
     c = f"{cmd.get('v', 0):.2f} / {cmd.get('a', 0):.1f} / {cmd.get('j', 0):.0f}" if cmd else "-"
     ok = "ok" if not row["violations"] else "BROKEN: " + "; ".join(row["violations"])
+    if row["violations"]:
+        ok += f" (recordings in {row['out']})"
     return (
         f"{row['case']:<20} {lost:>9} {gap:>11}  teach {part(t):<18} run {part(r):<74} "
         f"board {row.get('mode', '?'):<5} arm {row.get('arm_moved_mm', 0):4.1f} mm  rec {row['demo_rec']}/{row['run_rec']:<6} {c:<22} {ok}"
@@ -343,6 +353,7 @@ def main() -> int:
     ap.add_argument("--cases", default="all", help="all, quick, or names separated by commas")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", help="write the rows here too")
+    ap.add_argument("--keep", action="store_true", help="keep every case's recordings (a broken case's are always kept)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -357,7 +368,7 @@ def main() -> int:
     )
     rows = []
     for n in names:
-        row = run_case(n, args.seed)
+        row = run_case(n, args.seed, keep=args.keep)
         rows.append(row)
         print(fmt(row), flush=True)
     if args.json:

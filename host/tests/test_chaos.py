@@ -2,7 +2,8 @@
 process stopped for 150 ms while a run streams (shorter than the simulated rig's 300 ms
 reference watchdog: it must cost only time) and for 500 ms (longer: the run must end with
 the arm holding, the board out of RUN, a message that names the stall, and whole
-recordings). In both, nothing commanded may exceed the Panda's Cartesian limits."""
+recordings). In both, nothing commanded may exceed the Panda's Cartesian limits, and the
+cases' recordings are removed once they hold."""
 
 import os
 import subprocess
@@ -26,3 +27,5 @@ def test_stalls_during_a_run_cost_time_or_end_it_safely(tmp_path):
     short, long = rows["host-stop-150-stream"], rows["host-stop-500-stream"]
     assert short["run"]["ok"] and short["fault_at"] is not None
     assert not long["run"]["ok"] and "stalled" in long["run"]["ended"] and long["mode"] != "RUN"
+    # cases that hold leave nothing behind (a broken one keeps its recordings, and says where)
+    assert not any(os.path.exists(row["out"]) for row in (short, long))
