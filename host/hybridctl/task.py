@@ -54,6 +54,7 @@ class SimStep:
     hold_s: float
     contact: bool
     yaw_deg: float
+    tilt_deg: float = 0.0  # the tool's axis this far from straight down (sim/scene.py: step_quat)
 
 
 @dataclass
@@ -178,7 +179,11 @@ class _Step(BaseModel):
     buttons: list[Literal[0, 1, 2, 3]] = []
     hold_s: float = _lim(0.0, 10.0, 0.0)
     contact: bool = False
+    # the tool's orientation at this step: straight down (tilt 0), or tilted tilt_deg about
+    # its own x axis (at yaw 0 and tilt 90 the soft arm lies along -y, its tendons' side, the
+    # way it curls, towards +x), turned by yaw_deg about the vertical
     yaw_deg: float = _lim(-180.0, 180.0, 0.0)
+    tilt_deg: float = _lim(0.0, 100.0, 0.0)
 
 
 class _SimObject(BaseModel):
@@ -469,5 +474,14 @@ def _parse_sim(task: Task, s: _Sim, where: str) -> None:
         if st.at is not None and st.at not in names:
             raise TaskError(f"{where}.steps[{i}].at = {st.at!r} is not a tag name ({', '.join(names)})")
         task.sim_steps.append(
-            SimStep(st.at, np.array(st.offset, dtype=float), st.speed, list(st.buttons), st.hold_s, st.contact, st.yaw_deg)
+            SimStep(
+                st.at,
+                np.array(st.offset, dtype=float),
+                st.speed,
+                list(st.buttons),
+                st.hold_s,
+                st.contact,
+                st.yaw_deg,
+                st.tilt_deg,
+            )
         )

@@ -97,3 +97,29 @@ def test_the_plan_sampler_slerps_as_the_geometry_module_does():
         want = slerp_at(q[i : i + 2], np.array([0]), np.array([u]))[0]
         got = sample(res, tau)[1]
         assert min(np.linalg.norm(got - want), np.linalg.norm(got + want)) < 1e-9, (tau, got, want)
+
+
+def test_a_step_tilts_the_tool_and_the_demonstration_records_it():
+    """A demonstrator step's tilt_deg and yaw_deg (the pulling task lays the soft arm on the
+    table): at tilt 90 and yaw 0 the tool's z, along the arm, points at -y and its x (the
+    tendons' side, the way the arm curls) stays at +x; yaw turns both about the vertical.
+    The lockstep teach turns the tool on the step's minimum-jerk profile and records it."""
+    from types import SimpleNamespace
+
+    from hybridctl.geometry import quat_to_matrix
+    from hybridctl.sim.lockstep import teach
+    from hybridctl.sim.scene import step_quat
+
+    R = quat_to_matrix(step_quat(SimpleNamespace(yaw_deg=0.0, tilt_deg=90.0)))
+    assert np.allclose(R[:, 2], [0, -1, 0], atol=1e-12) and np.allclose(R[:, 0], [1, 0, 0], atol=1e-12)
+    R = quat_to_matrix(step_quat(SimpleNamespace(yaw_deg=90.0, tilt_deg=90.0)))
+    assert np.allclose(R[:, 2], [1, 0, 0], atol=1e-12) and np.allclose(R[:, 0], [0, 1, 0], atol=1e-12)
+    assert np.allclose(quat_to_matrix(step_quat(SimpleNamespace(yaw_deg=30.0, tilt_deg=0.0)))[:, 2], [0, 0, -1])
+
+    task = load("pull")
+    demo = teach(task, demo_scene(task))
+    hook = demo.meta["contacts"][0][0]  # the arm laid beside the object
+    i = int(np.searchsorted(demo.t, hook))
+    z = quat_to_matrix(demo.quat[i])[:, 2]
+    assert np.degrees(np.arccos(-z[2])) == pytest.approx(90.0, abs=3.0) and z[1] < -0.99
+    assert np.degrees(np.arccos(-quat_to_matrix(demo.quat[0])[2, 2])) < 3.0  # it starts pointing down

@@ -44,16 +44,23 @@ def test_the_arm_has_the_papers_dimensions_and_material():
     # the frustum of Ecoflex 00-50: rho pi L (a^2 + ab + b^2) / 3
     a, b = 0.0175, 0.0035
     assert arm.mass() == pytest.approx(1070 * math.pi * 0.38 * (a * a + a * b + b * b) / 3, rel=1e-9)
-    # bending stiffness E I / seg at the base segment's mid radius
+    # bending stiffness E I / seg at the base segment's mid radius, with the two PTFE liners'
+    # own E I (2 mm x 1 mm tube, 0.5 GPa)
     rm = arm.segment(0)[0]
-    assert arm.segment(0)[2] == pytest.approx(83e3 * math.pi * rm**4 / 4 / arm.seg_len, rel=1e-9)
+    liners = 2 * 0.5e9 * math.pi * (0.002**4 - 0.001**4) / 64
+    assert arm.segment(0)[2] == pytest.approx((83e3 * math.pi * rm**4 / 4 + liners) / arm.seg_len, rel=1e-9)
+    # the liners fit the tip's channels: apart from each other and inside the rubber
+    r_tip, d = arm.tip_diameter_m / 2, arm.channel_offset * arm.tip_diameter_m / 2
+    assert 2 * d * math.sin(math.radians(arm.channel_angle_deg)) >= arm.liner_od_m
+    assert d + arm.liner_od_m / 2 < r_tip
 
 
 def test_held_level_the_tip_deflects_as_a_tapered_cantilever():
     """At a 500th of gravity the deflection is small (1.3 % of the length), where beam
     theory holds (at full gravity this arm cannot hold itself level: see the README): the chain agrees with its own lumped statics within 2 %, and with the
-    continuous tapered Euler-Bernoulli cantilever within 25 % (the lumping's error: 38 % at
-    10 segments, 18 % at 20, 9 % at 40)."""
+    continuous tapered Euler-Bernoulli cantilever within 25 % (the lumping's error: 16 % at
+    20 segments with the liners, 18 % for the bare rubber, which is 38 % at 10 segments and
+    9 % at 40)."""
     g = 0.02
     spec = P.WorldSpec(gravity=g, viscous_s=0.3)  # damped to settle: statics do not depend on it
     w = P.PhysicsWorld(spec)
@@ -79,8 +86,9 @@ def test_pulling_a_tendon_curls_the_arm_towards_its_side_more_with_more_pull():
     """The two channels run on the arm's +x side, 30 deg either side of it (tendon 1 at
     +30, tendon 2 at -30 deg): each alone curls the arm towards its own side, the two
     together (the firmware's buttons 0 and 2, as in every seed demonstration) in the plane
-    between them, and more pull curls it more."""
-    w = P.PhysicsWorld()
+    between them, and more pull curls it more. (Damped to settle between pulls: the hanging
+    arm sways for seconds at the rubber's own 10 ms; the shapes do not depend on it.)"""
+    w = P.PhysicsWorld(P.WorldSpec(viscous_s=0.1))
     w.place([0.5, 0.0, 0.6], P.DOWN_XYZW)  # hanging
     w.run(0.5)
     by = [w.model.joint(f"by{i}").qposadr[0] for i in range(w.spec.arm.segments)]
@@ -117,6 +125,58 @@ def test_the_same_scene_gives_the_same_outcome():
         return w.state()
 
     assert np.array_equal(once(), once())
+
+
+def _wrap_deg(w: P.PhysicsWorld, name: str) -> float:
+    """How far round the object the arm touches it: the largest angle about the object's
+    axis between two of the arm's contacts with it (deg, 0 with fewer than two)."""
+    b = w.model.body(name).id
+    c = w.body_pos(name)
+    angles = []
+    for i in range(w.data.ncon):
+        con = w.data.contact[i]
+        bodies = {int(w.model.geom_bodyid[con.geom1]), int(w.model.geom_bodyid[con.geom2])}
+        if b in bodies and any(w.model.body(k).name.startswith("seg") for k in bodies - {b}):
+            angles.append(math.atan2(con.pos[1] - c[1], con.pos[0] - c[0]))
+    if len(angles) < 2:
+        return 0.0
+    a = np.sort(np.mod(angles, 2 * math.pi))
+    gaps = np.diff(np.concatenate([a, [a[0] + 2 * math.pi]]))
+    return math.degrees(2 * math.pi - gaps.max())
+
+
+def test_lying_beside_a_cylinder_the_pulled_arm_wraps_it_and_drags_it():
+    """The pulling task's mechanism, as the platform's push_red recording does it (the tool
+    tilted 70 deg over the table, about 25 mm of both tendons, then a drag the other way):
+    the arm lying on the table beside a standing 7 cm, 150 g cylinder, both tendons wound
+    30 mm at the firmware's button ramp (20 mm/s), wraps it, and a 0.4 m drag of the
+    flange takes it along, upright. (The bare rubber, liners = 0, curls its tip into a
+    coil beside the cylinder and leaves it behind: README, the physics rig.)"""
+    from scipy.spatial.transform import Rotation
+
+    cyl = P.CylinderSpec("red", 0.546, -0.30, diameter_m=0.07, mass_kg=0.15)
+    w = P.PhysicsWorld(P.WorldSpec(objects=[cyl]))
+    lying = (Rotation.from_euler("x", -90, degrees=True) * Rotation.from_quat(P.DOWN_XYZW)).as_quat()
+    start = np.array([0.5, -0.1, 0.019])  # the arm along -y on the table, curling towards +x
+    w.place(start, lying)
+    w.run(0.5)
+    pull = 0.0
+    for _ in range(1800):
+        pull = min(0.03, pull + 0.02 * w.model.opt.timestep)
+        w.set_pull([pull, pull])
+        w.step()
+    wrap = _wrap_deg(w, "red")
+    n = 9400  # 0.4 m on a minimum-jerk profile, 8 cm/s on average
+    for k in range(n):
+        u = (k + 1) / n
+        w.set_target(start + [0.0, 0.4 * u * u * (3 - 2 * u), 0.0], lying)
+        w.step()
+    moved = w.body_pos("red")[:2] - [0.546, -0.30]
+    print(f"wrapped {wrap:.0f} deg; the cylinder moved {moved.round(3).tolist()} m; tension {w.tension().round(1).tolist()} N")
+    assert wrap > 180, wrap
+    assert moved[1] > 0.3 and abs(moved[0]) < 0.06, moved
+    assert w.body_up("red")[2] > 0.99
+    assert w.diverged() == 0
 
 
 def _run_board(bus, tmp_path, ref_um: int, hang_guard_s: float = 60.0):

@@ -9,10 +9,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import DOWN
+from ..geometry import DOWN, slerp2
 from ..loop import helper_priority, smoothstep
 from ..task import Task
-from .scene import Scene, step_target
+from .scene import Scene, step_quat, step_target
 
 
 @dataclass
@@ -41,15 +41,16 @@ class VirtualDemonstrator:
         self._thread: threading.Thread | None = None
 
     def target(self, step) -> tuple[np.ndarray, np.ndarray]:
-        return step_target(self.task, self.scene, step), DOWN
+        return step_target(self.task, self.scene, step), step_quat(step)
 
     def start(self) -> VirtualDemonstrator:
         self._thread = threading.Thread(target=self._run, name="demonstrator", daemon=True)
         self._thread.start()
         return self
 
-    def _move(self, p0: np.ndarray, p1: np.ndarray, speed: float) -> float:
-        """Move the hand from p0 to p1 on a minimum-jerk profile; returns the end time.
+    def _move(self, p0: np.ndarray, p1: np.ndarray, speed: float, q0: np.ndarray = DOWN, q1: np.ndarray = DOWN) -> float:
+        """Move the hand from p0 to p1 (and turn it from q0 to q1) on a minimum-jerk
+        profile; returns the end time.
 
         The hand is handed to the robot as a function of time, evaluated in its control
         cycles: a person's hand keeps moving while this thread waits for the CPU, and
@@ -58,7 +59,8 @@ class VirtualDemonstrator:
         t0 = time.perf_counter()
 
         def path(t: float) -> tuple[np.ndarray, np.ndarray]:
-            return p0 + (p1 - p0) * smoothstep((t - t0) / dur), DOWN
+            u = smoothstep((t - t0) / dur)
+            return p0 + (p1 - p0) * u, (q1 if q0 is q1 else slerp2(q0, q1, u))
 
         self.robot.hand_path = path
         _sleep_until(t0 + dur)
@@ -68,9 +70,10 @@ class VirtualDemonstrator:
         helper_priority()  # the person's hand: not to be starved by the detection process
         try:
             held: list[int] = []
-            p = self.robot.grip()  # the hand takes the arm where it is
+            p = self.robot.grip()  # the hand takes the arm where it is (pointing down)
+            q = DOWN
             for i, st in enumerate(self.task.sim_steps):
-                goal, _ = self.target(st)
+                goal, q_goal = self.target(st)
                 for b in held:
                     if b not in st.buttons:
                         self.release(b)
@@ -78,8 +81,8 @@ class VirtualDemonstrator:
                     if b not in held:
                         self.press(b)
                 held = list(st.buttons)
-                t_end = self._move(p, goal, st.speed)
-                p = goal
+                t_end = self._move(p, goal, st.speed, q, q_goal)
+                p, q = goal, q_goal
                 if st.contact:
                     # the arm lags the hand by ~30 ms: it is there 50 ms after the hand
                     self.log.contacts.append(((t_end + 0.05) * 1e6, i, goal.copy()))

@@ -42,7 +42,7 @@ from boardsim import hal as simhal
 from boardsim.core import EmulatedBoard
 from protocol import codec as C
 
-from ..geometry import DOWN, quat_to_matrix
+from ..geometry import DOWN, quat_to_matrix, slerp2
 from ..loop import smoothstep
 from ..perception.tags import DetectConfig, TagDetector, keypoints_from_frames
 from ..recording import LiveOnly
@@ -57,7 +57,7 @@ from .camera import SyntheticCamera
 from .coupling import PhysicsBus
 from .physics import PhysicsWorld, quat_matrix
 from .physics_rig import WATCH_EVERY_S, LiveScene, scene_entities, world_spec
-from .scene import EE_T_CAM, Scene, step_target
+from .scene import EE_T_CAM, Scene, step_quat, step_target
 
 BATCH_US = 2000  # physics time per pass: the firmware's period
 HEARTBEAT_S = 0.1  # the host's keepalive when it has nothing else to send (board.py)
@@ -170,6 +170,15 @@ class Lockstep:
         """The host leads the tool along a path (TCP position at simulated seconds) at an orientation."""
         q = np.array(quat, dtype=float)
         self.tool: Callable[[float], tuple[np.ndarray, np.ndarray]] = lambda t: (path(t), q)
+
+    def follow_turning(self, path: Callable[[float], np.ndarray], q0: np.ndarray, q1: np.ndarray, t_end: float) -> None:
+        """As follow, the orientation turning from q0 to q1 on the path's minimum-jerk profile
+        between now and t_end (a demonstrator's step that tilts the tool)."""
+        if np.array_equal(q0, q1):
+            self.follow(path, q1)
+            return
+        t0, dur = self.t, max(t_end - self.t, 1e-9)
+        self.tool = lambda t: (path(t), slerp2(q0, q1, smoothstep((t - t0) / dur)))
 
     def _tick(self, us: int) -> None:
         # the clock's listener: the physics in batches of the firmware's period, the
@@ -326,7 +335,7 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
     source = ls.look_and_detect()
     ls.set_mode("TEACH")
     tr = Trace()
-    p = ls.tool(ls.t)[0]
+    p, q = ls.tool(ls.t)
     t0 = ls.t
     held: list[int] = []
     contacts: list[list[float]] = []  # (demonstration time s, step index) of each contact step's arrival
@@ -345,12 +354,13 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
         for b in st.buttons:
             ls.hal.buttons[b].press()
         held = list(st.buttons)
+        q_goal = step_quat(st)
         path, t_end = min_jerk(np.asarray(p), goal, ls.t, st.speed)
-        ls.follow(path, DOWN)
+        ls.follow_turning(path, q, q_goal, t_end)
         ls.advance(t_end - ls.t + (0.05 if st.contact else 0.0), record, task.rate_hz)
         if st.contact:
             contacts.append([t_end - t0, float(i_step)])
-        p = goal
+        p, q = goal, q_goal
         if st.hold_s:
             ls.advance(st.hold_s, record, task.rate_hz)
             for b in held:

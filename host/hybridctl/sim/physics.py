@@ -21,9 +21,23 @@ cast in Ecoflex 00-50. Material (Smooth-On's technical bulletin for Ecoflex 00-5
 - density 1070 kg/m^3 (specific gravity 1.07);
 - Poisson's ratio 0.49 (nearly incompressible), so the shear modulus G = E / (2 (1 + nu)).
 - friction 1.0 against the objects (silicone rubber on plastic: 0.8-1.2).
+The tendon channels are lined with PTFE tube (2 mm outside, 1 mm inside, E 0.5 GPa: PTFE's
+tensile modulus is 0.4-0.75 GPa in manufacturers' data sheets), as tendon-driven silicone
+arms are built: the line runs in the tube, not against the rubber. The paper's text does not
+give the channels' construction; this is the usual one, and the size the tip's 7 mm allows
+(two 2 mm tubes 2.1 mm apart and 3.1 mm from the axis at most). PTFE does not bond to
+silicone, so each tube slides in its channel and bends about its own axis: it adds its own
+E I (3.7e-4 N m^2 a tube) and G J to every cross-section, not the parallel-axis term of a
+bonded layer. Near the tip that is 75 times the rubber's E I: the bare tapered rubber's
+stiffness falls with the fourth power of the radius and the tendons' moment only with the
+radius, so pulled it curled its tip into a coil 3-4 cm across (125 times tighter than the
+base) that wrapped nothing; lined, the curl is within a factor of two along the arm, and
+the arm lying beside a 7 cm cylinder wraps it (tests/test_physics.py). `liners = 0` is the
+bare rubber. (Their 4 g of PTFE in place of 2 g of rubber is left out of the mass.)
 It is a chain of SEGMENTS capsules, each hung from the previous one by two bending hinges
-(stiffness E I / l, l the segment's length, I = pi r^4 / 4 at its mid radius) and one twisting hinge
-(G J / l, J = pi r^4 / 2), with Kelvin-Voigt damping (stiffness x 10 ms: the rubber's
+(stiffness E I / l, l the segment's length, I = pi r^4 / 4 at its mid radius, plus the
+liners') and one twisting hinge (G J / l, J = pi r^4 / 2, plus the liners'), with
+Kelvin-Voigt damping (stiffness x 10 ms: the rubber's
 viscous loss, which also keeps the chain quiet at the 1 ms step); each segment's mass is
 that of its frustum of rubber (not the capsule's, whose end caps would double the mass at
 the base). The segments collide with each other (the rubber does not pass through itself)
@@ -53,24 +67,23 @@ tests/test_physics.py gives the same numbers as at 0.5 ms, at half the cost, whi
 lets the physics keep up with the wall clock beside the rest of the rig on two cores.
 
 What it shows (tests/test_physics.py, tools/bench_physics.py): held level at a 500th of
-gravity the tip deflects as the chain's own statics say (within 2 %) and 18 % more than the
-continuous tapered Euler-Bernoulli cantilever (the lumping's first-order error: 38 / 18 / 9 %
-at 10 / 20 / 40 segments); at full gravity this arm cannot hold itself level (the tip
-hangs 345 mm below the flange); a pulled tendon curls the arm towards its side, mostly near
-the tip (the moment T d falls with the radius, the stiffness with its fourth power).
+gravity the tip deflects as the chain's own statics say (within 2 %) and 16 % more than the
+continuous tapered Euler-Bernoulli cantilever (the lumping's first-order error); at full
+gravity this arm cannot hold itself level (the linear estimate is 1.4 m; the tip hangs 290
+mm below the flange): held by its base it hangs, and the tasks lay it on the table. A
+pulled tendon curls the arm towards its side. Lying on the table beside a standing 7 cm,
+150 g cylinder, both tendons wound 30 mm, it wraps the cylinder by 320 deg and a 0.4 m drag
+takes it along upright: the pulling task's mechanism, as in the platform's push_red
+recording (the tool tilted over the table, about 25 mm of tendon).
 
 The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a base and a
 wall of boxes, flat goal markers, two walls with an opening between them; sim/outcomes.py judges a run by them with the paper's
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
-Not yet (issue 15): a grasp. Pulled 25-70 mm the arm's distal part curls into a spiral
-3-4 cm across (the moment T d falls with the radius, the stiffness with its fourth power:
-the tip curls 125 times tighter than the base), so in the set-ups tried (hanging beside a
-lying 7 cm cylinder held in place beside segments 12-17; lying on the table tangent to
-a standing one, the flange tilted 45-90 deg and its tip 0-13 cm past it) the spiral forms
-beside the cylinder or hooks over its top, touches it with one to three segments, and
-cradles nothing of 7 cm. The paper's arm must differ in what its text does not give (the
-channels' layout, an inner structure, the taper's profile).
+Not yet (issue 15): a lift that keeps the object upright. A coil round a standing object
+lying on the table is a grip at its foot: lifted by the flange at one side of the coil, a
+cylinder tips out of it, and a tapered cup comes up held but turned 50-170 deg (tried
+2026-12-17, not in a test). The stacking task needs the large cup upright on the small one.
 """
 
 from __future__ import annotations
@@ -88,6 +101,12 @@ DENSITY = 1070.0
 POISSON = 0.49
 G_PA = E_PA / (2 * (1 + POISSON))
 RUBBER_FRICTION = 1.0
+# The tendon channels' liners (see the header): PTFE tube, 2 mm outside, 1 mm inside; PTFE's
+# tensile modulus 0.4-0.75 GPa in manufacturers' data sheets, Poisson's ratio 0.46
+LINER_E_PA = 0.5e9
+LINER_G_PA = LINER_E_PA / (2 * (1 + 0.46))
+LINER_OD_M = 0.002
+LINER_ID_M = 0.001
 VISCOUS_S = 0.01  # Kelvin-Voigt: damping = stiffness x this
 CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, critically damped
 # kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
@@ -110,6 +129,20 @@ class SoftArmSpec:
     channel_angle_deg: float = 30.0
     e_pa: float = E_PA
     density: float = DENSITY
+    # one PTFE liner per channel, sliding in it (PTFE does not bond to silicone): each bends
+    # about its own axis and adds its own E I and G J to every cross-section; liners = 0 is
+    # the bare rubber
+    liners: int = 2
+    liner_od_m: float = LINER_OD_M
+    liner_id_m: float = LINER_ID_M
+
+    def liner_ei(self) -> float:
+        """The liners' bending stiffness (N m^2): E pi (D^4 - d^4) / 64 each."""
+        return self.liners * LINER_E_PA * math.pi * (self.liner_od_m**4 - self.liner_id_m**4) / 64
+
+    def liner_gj(self) -> float:
+        """The liners' twisting stiffness (N m^2): G pi (D^4 - d^4) / 32 each."""
+        return self.liners * LINER_G_PA * math.pi * (self.liner_od_m**4 - self.liner_id_m**4) / 32
 
     def radius(self, s: float) -> float:
         """Radius at arc length s from the base."""
@@ -121,13 +154,19 @@ class SoftArmSpec:
         return self.length_m / self.segments
 
     def segment(self, i: int) -> tuple[float, float, float]:
-        """(mid radius, mass, bending stiffness N m/rad) of segment i."""
+        """(mid radius, mass, bending stiffness N m/rad) of segment i: the rubber's E I at the
+        segment's mid radius and the liners', over the segment's length."""
         seg = self.seg_len
         ra, rb = self.radius(i * seg), self.radius((i + 1) * seg)
         rm = (ra + rb) / 2
         mass = self.density * math.pi * seg * (ra * ra + ra * rb + rb * rb) / 3
-        k_bend = self.e_pa * (math.pi * rm**4 / 4) / seg
+        k_bend = (self.e_pa * (math.pi * rm**4 / 4) + self.liner_ei()) / seg
         return rm, mass, k_bend
+
+    def k_twist(self, i: int) -> float:
+        """Segment i's twisting stiffness (N m/rad): the rubber's G J and the liners'."""
+        rm = self.segment(i)[0]
+        return (self.e_pa / (2 * (1 + POISSON)) * (math.pi * rm**4 / 2) + self.liner_gj()) / self.seg_len
 
     def mass(self) -> float:
         return sum(self.segment(i)[1] for i in range(self.segments))
@@ -262,7 +301,7 @@ def mjcf(spec: WorldSpec) -> str:
     close = ""
     for i in range(arm.segments):
         rm, mass, kb = arm.segment(i)
-        kt = G_PA * (math.pi * rm**4 / 2) / seg
+        kt = arm.k_twist(i)
         off = arm.channel_offset * rm
         cx, sy = off * math.cos(ang), off
         eps = min(off, seg / 2)  # the channel's guides: this far from each end of the segment
@@ -526,13 +565,13 @@ class PhysicsWorld:
 
 def cantilever_tip_deflection(arm: SoftArmSpec, gravity: float = GRAVITY, n: int = 4000) -> float:
     """The tip deflection of the tapered arm held horizontal under its own weight, by
-    Euler-Bernoulli beam theory (small deflections): w'' = M(x) / (E I(x)), clamped at the
-    base, M(x) the moment of the weight beyond x. Integrated numerically."""
+    Euler-Bernoulli beam theory (small deflections): w'' = M(x) / (E I(x)) (the rubber's and
+    the liners' E I), clamped at the base, M(x) the moment of the weight beyond x. Integrated numerically."""
     L = arm.length_m
     x = np.linspace(0.0, L, n + 1)
     r = np.array([arm.radius(v) for v in x])
     q = arm.density * math.pi * r**2 * gravity  # weight per length, N/m
-    EI = arm.e_pa * math.pi * r**4 / 4
+    EI = arm.e_pa * math.pi * r**4 / 4 + arm.liner_ei()
     # M(x) = int_x^L q(s) (s - x) ds, from the shear V(x) = int_x^L q: M' = -V
     dx = L / n
     V = np.concatenate([np.cumsum((q[::-1][1:] + q[::-1][:-1]) / 2 * dx)[::-1], [0.0]])

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import Intrinsics, pose_from_json, pose_to_json, rot_z
+from ..geometry import DOWN, Intrinsics, pose_from_json, pose_to_json, quat_mul, rot_z
 from ..perception.calibration import look_at
 from ..perception.camera import intrinsics_from_dict
 from ..perception.tags import PerceptionError
@@ -145,6 +145,17 @@ def step_target(task: Task, scene: Scene, step) -> np.ndarray:
     x, y, yaw = scene.objects[task.tag_by_name(step.at).tag_id]
     off = rot_z(yaw) @ step.offset if task.sim_rigid else np.asarray(step.offset, dtype=float)
     return np.array([x, y, TABLE_Z]) + off
+
+
+def step_quat(step) -> np.ndarray:
+    """The tool's orientation (x, y, z, w) at a demonstrator step: straight down turned by
+    the step's yaw about the vertical and tilted by its tilt about the tool's own x axis
+    (the soft arm's tendons' side stays level: tilted 90 deg at yaw 0 the arm lies along
+    -y and curls towards +x)."""
+    h, t = np.radians(step.yaw_deg) / 2, np.radians(-step.tilt_deg) / 2
+    yaw = np.array([0.0, 0.0, np.sin(h), np.cos(h)])
+    tilt = np.array([np.sin(t), 0.0, 0.0, np.cos(t)])
+    return quat_mul(quat_mul(yaw, tilt), DOWN)
 
 
 def demo_scene(task: Task) -> Scene:
