@@ -145,16 +145,15 @@ def _wrap_deg(w: P.PhysicsWorld, name: str) -> float:
     return math.degrees(2 * math.pi - gaps.max())
 
 
-def test_lying_beside_a_cylinder_the_pulled_arm_wraps_it_and_drags_it():
-    """The pulling task's mechanism, as the platform's push_red recording does it (the tool
-    tilted 70 deg over the table, about 25 mm of both tendons, then a drag the other way):
-    the arm lying on the table beside a standing 7 cm, 150 g cylinder, both tendons wound
-    30 mm at the firmware's button ramp (20 mm/s), wraps it, and a 0.4 m drag of the
-    flange takes it along, upright. (The bare rubber, liners = 0, curls its tip into a
-    coil beside the cylinder and leaves it behind: README, the physics rig.)"""
+def _wrap_and_drag(mass_kg: float) -> tuple[float, np.ndarray, P.PhysicsWorld]:
+    """The arm lying on the table along -y beside a standing 7 cm cylinder (its axis 46 mm
+    from the arm's, 20 cm out), both tendons wound 30 mm at the firmware's button ramp
+    (20 mm/s), then the flange dragged 0.4 m towards +y on a minimum-jerk profile (8 cm/s on
+    average), the cables held: (the wrap in deg after winding, how far the cylinder went,
+    the world)."""
     from scipy.spatial.transform import Rotation
 
-    cyl = P.CylinderSpec("red", 0.546, -0.30, diameter_m=0.07, mass_kg=0.15)
+    cyl = P.CylinderSpec("red", 0.546, -0.30, diameter_m=0.07, mass_kg=mass_kg)
     w = P.PhysicsWorld(P.WorldSpec(objects=[cyl]))
     lying = (Rotation.from_euler("x", -90, degrees=True) * Rotation.from_quat(P.DOWN_XYZW)).as_quat()
     start = np.array([0.5, -0.1, 0.019])  # the arm along -y on the table, curling towards +x
@@ -166,16 +165,37 @@ def test_lying_beside_a_cylinder_the_pulled_arm_wraps_it_and_drags_it():
         w.set_pull([pull, pull])
         w.step()
     wrap = _wrap_deg(w, "red")
-    n = 9400  # 0.4 m on a minimum-jerk profile, 8 cm/s on average
+    n = 9400
     for k in range(n):
         u = (k + 1) / n
         w.set_target(start + [0.0, 0.4 * u * u * (3 - 2 * u), 0.0], lying)
         w.step()
-    moved = w.body_pos("red")[:2] - [0.546, -0.30]
+    return wrap, w.body_pos("red")[:2] - [0.546, -0.30], w
+
+
+def test_lying_beside_a_cylinder_the_pulled_arm_wraps_it_and_drags_it():
+    """The pulling task's mechanism, as the platform's push_red recording does it (the tool
+    tilted 70 deg over the table, about 25 mm of both tendons, then a drag the other way):
+    the arm wraps a standing 7 cm, 150 g cylinder beside it and a 0.4 m drag takes it
+    along, upright. (The bare rubber, liners = 0, curls its tip into a coil beside the
+    cylinder and leaves it behind: README, the physics rig.)"""
+    wrap, moved, w = _wrap_and_drag(0.15)
     print(f"wrapped {wrap:.0f} deg; the cylinder moved {moved.round(3).tolist()} m; tension {w.tension().round(1).tolist()} N")
     assert wrap > 180, wrap
     assert moved[1] > 0.3 and abs(moved[0]) < 0.06, moved
     assert w.body_up("red")[2] > 0.99
+    assert w.diverged() == 0
+
+
+def test_the_wrap_holds_a_light_cylinder_and_lets_a_heavy_one_slip():
+    """What the wrap holds against the table's friction (0.6), the cables at the length they
+    were wound to: 150 g goes the whole 0.4 m (above), 300 g slips out after about a quarter
+    of a metre, 1.2 kg within 10 cm. (A wrap that lifts is not reached: README.)"""
+    _, moved_300, _ = _wrap_and_drag(0.3)
+    _, moved_1200, w = _wrap_and_drag(1.2)
+    print(f"300 g moved {moved_300.round(3).tolist()} m, 1.2 kg {moved_1200.round(3).tolist()} m")
+    assert 0.1 < moved_300[1] < 0.38, moved_300
+    assert moved_1200[1] < 0.1, moved_1200
     assert w.diverged() == 0
 
 
