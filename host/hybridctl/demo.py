@@ -117,7 +117,7 @@ def demo(
                 plot_recording(demo_path, os.path.join(out_dir, f"{task.name}-demo.png"))
             _run_scenes(rig, task, tr, d, rng, runs, out_dir, plots, rows)
     finally:
-        _report(task, rows, runs, out_dir, time.perf_counter() - t0, echo)
+        _report(task, rows, runs, out_dir, time.perf_counter() - t0, echo, physics)
     return all(r.ok for r in rows) and len(rows) == runs, rows
 
 
@@ -155,7 +155,9 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
         outcome = (
             f"{'success' if o.ok else 'failure'} (score {o.score:g}): {o.reason}; the physics kept {rig.pace():.0%} of real time"
         )
-        ok = ok and o.ok
+        # the objects decide; the tool's distance from the contacts the re-targeting assumes
+        # (today's figure, printed beside) restates the method and is not asked for
+        ok = o.ok and r.aborted is None
     notable = [e for e in r.events if not e.startswith("MODE(")]
     if plots:
         plot_transport(
@@ -179,7 +181,7 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
     )
 
 
-def _report(task: Task, rows: list[RunRow], runs: int, out_dir: str, seconds: float, echo) -> None:
+def _report(task: Task, rows: list[RunRow], runs: int, out_dir: str, seconds: float, echo, physics: bool = False) -> None:
     echo("")
     echo(
         f"{'run':>3}  {'contact error mm':>22}  {'tracking p95 mm':>15}  {'jitter p99 ms':>13}  {'overruns':>8}  {'transport ms':>12}  result"
@@ -192,8 +194,7 @@ def _report(task: Task, rows: list[RunRow], runs: int, out_dir: str, seconds: fl
         )
         if row.outcome:
             echo(f"     physics: {row.outcome}")
-    echo(
-        f"\n{sum(r.ok for r in rows)}/{runs} runs within {task.sim_tolerance_m * 1000:.0f} mm at contact; {seconds:.0f} s; plots and recordings in {out_dir}"
-    )
+    judged = "succeeded by what happened to the objects" if physics else f"within {task.sim_tolerance_m * 1000:.0f} mm at contact"
+    echo(f"\n{sum(r.ok for r in rows)}/{runs} runs {judged}; {seconds:.0f} s; plots and recordings in {out_dir}")
     with open(os.path.join(out_dir, f"{task.name}-results.json"), "w") as f:
         json.dump([r.__dict__ for r in rows], f, indent=1)
