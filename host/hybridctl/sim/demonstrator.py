@@ -58,9 +58,11 @@ class VirtualDemonstrator:
         dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
         t0 = time.perf_counter()
 
+        turning = not np.array_equal(q0, q1)  # decided once, not in every control cycle
+
         def path(t: float) -> tuple[np.ndarray, np.ndarray]:
             u = smoothstep((t - t0) / dur)
-            return p0 + (p1 - p0) * u, (q1 if q0 is q1 else slerp2(q0, q1, u))
+            return p0 + (p1 - p0) * u, (slerp2(q0, q1, u) if turning else q1)
 
         self.robot.hand_path = path
         _sleep_until(t0 + dur)

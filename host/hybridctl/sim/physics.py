@@ -99,7 +99,6 @@ from ..robot.model import IMPEDANCE_INERTIA_KG_M2, IMPEDANCE_MASS_KG
 E_PA = 83e3
 DENSITY = 1070.0
 POISSON = 0.49
-G_PA = E_PA / (2 * (1 + POISSON))
 RUBBER_FRICTION = 1.0
 # The tendon channels' liners (see the header): PTFE tube, 2 mm outside, 1 mm inside; PTFE's
 # tensile modulus 0.4-0.75 GPa in manufacturers' data sheets, Poisson's ratio 0.46
