@@ -402,19 +402,47 @@ def test_the_narrow_opening_is_judged_by_the_way_the_object_went():
     assert o.ok and "came through the opening" in o.reason, o.reason
 
 
-def test_the_impedances_scalar_rotations_agree_with_scipy():
-    """The flange's impedance runs every step in scalar steps (quat_matrix, _rotvec): the
-    same rotations as geometry's batched quat_to_matrix and scipy's rotation vector."""
+def test_the_flanges_actuators_are_the_cartesian_impedance_law():
+    """MuJoCo's six actuators on the flange (a site transmission against the target's mocap
+    body) give, every step inside mj_step, the wrench of the Cartesian impedance both arm
+    adapters run: K (x_d - x) - D v and K_r rotvec(R_d R^T) - D_r w, critically damped with
+    the impedance model's mass and inertia, for any state and target, half turns included
+    (the wrench from the law computed here with scipy)."""
     from scipy.spatial.transform import Rotation
 
+    from hybridctl.robot.model import IMPEDANCE_INERTIA_KG_M2, IMPEDANCE_MASS_KG
+
+    w = P.PhysicsWorld(P.WorldSpec(arm=P.SoftArmSpec(segments=15), k_trans=800.0, k_rot=30.0))
+    d, b = w.data, w.flange
+    k_t, k_r = 800.0, 30.0
+    d_t, d_r = 2 * np.sqrt(k_t * IMPEDANCE_MASS_KG), 2 * np.sqrt(k_r * IMPEDANCE_INERTIA_KG_M2)
+    rng = np.random.default_rng(0)
+    angles = list(rng.uniform(0.0, np.pi, 40)) + [np.pi - 1e-6, 1e-9]
+    for ang in angles:
+        target = rng.uniform([0.3, -0.3, 0.2], [0.7, 0.3, 0.6])
+        R_d = Rotation.random(random_state=int(rng.integers(1 << 30)))
+        axis = rng.normal(size=3)
+        R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * ang) * R_d  # ang away from the target
+        w.place(target + rng.normal(scale=0.05, size=3), R.as_quat())
+        w.set_target(target, R_d.as_quat())
+        d.qvel[:6] = rng.normal(scale=0.5, size=6)
+        w.mj.mj_forward(w.model, d)
+        x, v, omega = d.xpos[b], d.qvel[:3], R.as_matrix() @ d.qvel[3:6]
+        f = k_t * (target - x) - d_t * v
+        tau = k_r * (R_d * R.inv()).as_rotvec() - d_r * omega
+        np.testing.assert_allclose(d.qfrc_actuator[:3], f, atol=1e-9)
+        # a free joint's rotational dofs are in the body frame
+        np.testing.assert_allclose(R.as_matrix() @ d.qfrc_actuator[3:6], tau, atol=1e-6 if ang > 3.1 else 1e-9)
+    # the weight of the flange and the arm held up, as libfranka compensates a load
+    assert d.xfrc_applied[b, 2] == pytest.approx((IMPEDANCE_MASS_KG + w.spec.arm.mass()) * P.GRAVITY)
+
+
+def test_the_scalar_quaternion_matrix_agrees_with_geometry():
+    """The lockstep turns the plan's quaternion into the target's rotation every batch in
+    scalar steps (quat_matrix): the same matrix as geometry's batched quat_to_matrix."""
     from hybridctl.geometry import quat_to_matrix
 
     rng = np.random.default_rng(0)
     for _ in range(300):
         q = rng.normal(size=4) * rng.uniform(0.1, 3.0)
         np.testing.assert_allclose(P.quat_matrix(q), quat_to_matrix(q), atol=1e-14)
-        R = Rotation.random(random_state=int(rng.integers(1 << 30)))
-        np.testing.assert_allclose(P._rotvec(R.as_matrix()), R.as_rotvec(), atol=1e-8)
-    half = Rotation.from_rotvec([0.0, np.pi, 0.0]).as_matrix()  # a half turn: the axis from the symmetric part
-    np.testing.assert_allclose(np.abs(P._rotvec(half)), [0.0, np.pi, 0.0], atol=1e-6)
-    np.testing.assert_allclose(P._rotvec(np.eye(3)), 0.0)

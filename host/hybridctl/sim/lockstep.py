@@ -190,7 +190,7 @@ class Lockstep:
             t_mid = (self.clock.t_us - self._phys_us - BATCH_US / 2) / 1e6
             p, q = self.tool(t_mid)
             R = quat_matrix(q)
-            w.set_target(p - R @ self.tcp, q, R)
+            w.set_target(p - R @ self.tcp, q)
             w.set_pull(self.bus.pulled_m())
             w.step(BATCH_US // 1000)
             for load, f in zip(self.bus.loads, w.tension()):

@@ -3,10 +3,15 @@ tendon-driven soft arm, the table and the objects (issue 15).
 
 The flange is a free body of the impedance model's effective mass and inertia
 (robot/model.py: 3 kg, 0.05 kg m^2) pulled to the commanded pose by the Cartesian
-impedance law both arm adapters run (force K (x_d - x) - D v, torque K_r e_R - D_r w,
-critically damped, K = the task's stiffness: 1000 N/m and 35 Nm/rad by default), applied
-each physics step as an external wrench, with the flange's and the soft arm's weight
-compensated as libfranka compensates a configured load. Why a flange body rather than the
+impedance law both arm adapters run (force K (x_d - x) - D v, torque K_r e_R - D_r w, e_R
+the rotation vector of R_d R^T, critically damped, K = the task's stiffness: 1000 N/m and
+35 Nm/rad by default), with the flange's and the soft arm's weight compensated as libfranka
+compensates a configured load. The law is six of MuJoCo's actuators, a site transmission of
+the flange's origin against a mocap body at the commanded pose (its length along each
+axis is the position error and the rotation vector in the target's frame, exactly the law's
+terms: tests/test_physics.py), so MuJoCo applies it every 1 ms step inside mj_step, its
+damping integrated implicitly; the commanded pose is the mocap body's. (Computed in Python
+and applied as an external wrench every step, it was a fifth of an evaluation's CPU.) Why a flange body rather than the
 7-joint arm: what the soft arm and the objects feel from the Panda under impedance control
 is this spring and damper at the flange; the joints' own limits and reach are judged by
 preflight along the whole path (robot/model.py) before anything runs, and a 7-joint model
@@ -112,7 +117,6 @@ CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, criticall
 # (1e-9) is too small for the solver at 1 ms; 1e-8 changes no static shape
 ARMATURE = 1e-8
 TIMESTEP_S = 0.001
-CONTROL_STEPS = 1  # the impedance law's period in steps: 1 ms, the Panda's control rate
 DOWN_XYZW = np.array([1.0, 0.0, 0.0, 0.0])  # the flange's z (and the soft arm) pointing down
 GRAVITY = 9.81
 
@@ -291,7 +295,10 @@ class WorldSpec:
 
 
 def mjcf(spec: WorldSpec) -> str:
-    """The world as MJCF (MuJoCo's XML), written from the spec: nothing is downloaded."""
+    """The world as MJCF (MuJoCo's XML), written from the spec: nothing is downloaded.
+    The constraint Jacobian is dense: with the arm's 60 hinges the world has 66-90 degrees
+    of freedom, past MuJoCo's 60 at which "auto" takes the sparse one, and dense is a
+    quarter faster a step here with the same results (tools/bench_physics.py)."""
     arm = spec.arm
     seg = arm.seg_len
     ang = math.radians(arm.channel_angle_deg)
@@ -329,22 +336,43 @@ def mjcf(spec: WorldSpec) -> str:
             f'solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}"><site site="f{k}"/>{sites}</spatial>'
         )
     return f"""<mujoco model="hybridctl">
-  <option timestep="{TIMESTEP_S}" gravity="0 0 {-spec.gravity}" integrator="implicitfast" cone="elliptic"/>
+  <option timestep="{TIMESTEP_S}" gravity="0 0 {-spec.gravity}" integrator="implicitfast" cone="elliptic" jacobian="dense"/>
   <worldbody>
     <geom name="table" type="plane" pos="0 0 {spec.table_z}" size="2 2 0.1" friction="0.6 0.005 0.0001" contype="1" conaffinity="3"/>
     <body name="flange" pos="0.5 0 0.6">
       <freejoint name="flange"/>
       <inertial pos="0 0 0" mass="{IMPEDANCE_MASS_KG}" diaginertia="{IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2}"/>
       <geom type="cylinder" size="0.03 0.005" pos="0 0 -0.006" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
+      <site name="flange_origin" pos="0 0 0" size="0.001"/>
       <site name="f1" pos="{r0 * math.cos(ang):.6f} {r0 * sy0:.6f} -0.002" size="0.001"/>
       <site name="f2" pos="{r0 * math.cos(ang):.6f} {-r0 * sy0:.6f} -0.002" size="0.001"/>
       {body}{close}
     </body>
+    <body name="target" mocap="true" pos="0.5 0 0.6"><site name="target" size="0.001"/></body>
     {objs}
   </worldbody>
   <contact><exclude body1="flange" body2="seg0"/>{_self_exclusions(arm)}</contact>
   <tendon>{tendons}</tendon>
+  <actuator>{_impedance_actuators(spec)}</actuator>
 </mujoco>"""
+
+
+def _impedance_actuators(spec: WorldSpec) -> str:
+    """The Cartesian impedance as six actuators (see the header): the flange's origin
+    against the target's site, force = -K length - D velocity on each axis (a general
+    actuator with affine bias and no control), critically damped with the impedance model's
+    mass and inertia."""
+    d_t = 2 * math.sqrt(spec.k_trans * IMPEDANCE_MASS_KG)
+    d_r = 2 * math.sqrt(spec.k_rot * IMPEDANCE_INERTIA_KG_M2)
+    out = ""
+    for i in range(6):
+        k, d = (spec.k_trans, d_t) if i < 3 else (spec.k_rot, d_r)
+        gear = " ".join("1" if j == i else "0" for j in range(6))
+        out += (
+            f'<general name="impedance{i}" site="flange_origin" refsite="target" gear="{gear}" '
+            f'gainprm="0" biastype="affine" biasprm="0 {-k:.9g} {-d:.9g}"/>'
+        )
+    return out
 
 
 def _self_exclusions(arm: SoftArmSpec) -> str:
@@ -371,24 +399,6 @@ def quat_matrix(q) -> np.ndarray:
     return np.array([[1.0 - yy - zz, xy - wz, xz + wy], [xy + wz, 1.0 - xx - zz, yz - wx], [xz - wy, yz + wx, 1.0 - xx - yy]])
 
 
-def _rotvec(R: np.ndarray) -> np.ndarray:
-    """The rotation vector of R (axis x angle); in scalar steps (it runs every physics step)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-    c = max(-1.0, min(1.0, (r00 + r11 + r22 - 1.0) / 2.0))
-    ang = math.acos(c)
-    vx, vy, vz = r21 - r12, r02 - r20, r10 - r01
-    if ang < 1e-9:
-        return np.array([0.5 * vx, 0.5 * vy, 0.5 * vz])
-    s = math.sin(ang)
-    if s < 1e-6:  # a half turn: the axis from the symmetric part
-        B = (R + np.eye(3)) / 2
-        k = int(np.argmax(np.diag(B)))
-        axis = B[:, k] / np.linalg.norm(B[:, k])
-        return axis * ang
-    f = ang / (2.0 * s)
-    return np.array([vx * f, vy * f, vz * f])
-
-
 class PhysicsWorld:
     """The world stepped at 1 kHz (TIMESTEP_S): the flange held to a commanded pose by the impedance, the
     tendons pulled by given lengths."""
@@ -403,18 +413,17 @@ class PhysicsWorld:
         self.flange = self.model.body("flange").id
         self._limit_tendon = int(mujoco.mjtConstraint.mjCNSTR_LIMIT_TENDON)
         self.tip = self.model.body(f"seg{self.spec.arm.segments - 1}").id
-        m = IMPEDANCE_MASS_KG
-        self.k_t, self.d_t = self.spec.k_trans, 2 * math.sqrt(self.spec.k_trans * m)
-        self.k_r, self.d_r = self.spec.k_rot, 2 * math.sqrt(self.spec.k_rot * IMPEDANCE_INERTIA_KG_M2)
-        # what the controller's gravity compensation holds up: the flange and the soft arm
-        self.comp_n = (m + self.spec.arm.mass()) * self.spec.gravity
+        mocap = int(self.model.body("target").mocapid[0])
+        self._target_pos = self.data.mocap_pos[mocap]  # views: writing them moves the target
+        self._target_quat = self.data.mocap_quat[mocap]
+        # what the controller's gravity compensation holds up: the flange and the soft arm,
+        # a constant force (MuJoCo keeps xfrc_applied from step to step)
+        self.comp_n = (IMPEDANCE_MASS_KG + self.spec.arm.mass()) * self.spec.gravity
+        self.data.xfrc_applied[self.flange, 2] = self.comp_n
         mujoco.mj_forward(self.model, self.data)
         self.rest = np.array([self.data.ten_length[0], self.data.ten_length[1]])
-        self.target_pos = np.array(self.data.xpos[self.flange])
-        self.target_R = np.array(self.data.xmat[self.flange]).reshape(3, 3)
         self.pull = np.zeros(2)
-        self._phase = 0  # steps since the impedance's wrench was last computed
-        self.place(self.target_pos, DOWN_XYZW)
+        self.place(np.array(self.data.xpos[self.flange]), DOWN_XYZW)
 
     def place(self, pos, quat_xyzw) -> None:
         """Put the flange at a pose, the arm straight and everything at rest (and command
@@ -457,43 +466,29 @@ class PhysicsWorld:
                 self.model.dof_armature[j.dofadr[0]] = 1e-3
                 self.model.dof_damping[j.dofadr[0]] = 2 * math.sqrt(stiffness_nm_rad * 1e-3)
 
-    def set_target(self, pos, quat_xyzw, R: np.ndarray | None = None) -> None:
-        """Where the impedance pulls the flange: a position and an orientation (x, y, z, w),
-        or its rotation matrix R where the caller has it."""
-        self.target_pos = np.asarray(pos, dtype=float)
-        self.target_R = quat_matrix(quat_xyzw) if R is None else R
+    def set_target(self, pos, quat_xyzw) -> None:
+        """Where the impedance pulls the flange: a position and an orientation (x, y, z, w)."""
+        x, y, z, w = quat_xyzw
+        self._target_pos[:] = pos
+        self._target_quat[:] = (w, x, y, z)
+
+    @property
+    def target_pos(self) -> np.ndarray:
+        return np.array(self._target_pos)
 
     def set_pull(self, pulled_m) -> None:
         """How far each servo has pulled its tendon in from the rest length (m); negative
         values give slack."""
         self.pull = np.asarray(pulled_m, dtype=float)
-        for k in range(2):
-            self.model.tendon_range[k] = [0.0, self.rest[k] - self.pull[k]]
-
-    def _impedance(self) -> None:
-        d, b = self.data, self.flange
-        x = d.xpos[b]
-        R = d.xmat[b].reshape(3, 3)
-        v = d.qvel[:3]
-        w_local = d.qvel[3:6]  # a free joint's angular velocity is in the body frame
-        w = R @ w_local
-        f = self.k_t * (self.target_pos - x) - self.d_t * v
-        f[2] += self.comp_n
-        tau = self.k_r * _rotvec(self.target_R @ R.T) - self.d_r * w
-        d.xfrc_applied[b, :3] = f
-        d.xfrc_applied[b, 3:] = tau
+        r = self.model.tendon_range
+        r[0, 1] = self.rest[0] - self.pull[0]
+        r[1, 1] = self.rest[1] - self.pull[1]
 
     def step(self, n: int = 1) -> None:
-        """n physics steps. The impedance's wrench is computed every CONTROL_STEPS steps
-        and held between (the Panda's controller runs at 1 kHz): MuJoCo takes those steps
-        in one call, without the interpreter."""
-        while n > 0:
-            k = min(n, CONTROL_STEPS - self._phase)
-            if self._phase == 0:
-                self._impedance()
-            self.mj.mj_step(self.model, self.data, nstep=k)
-            self._phase = (self._phase + k) % CONTROL_STEPS
-            n -= k
+        """n physics steps of 1 ms (TIMESTEP_S), the impedance in them at the Panda's
+        control rate: MuJoCo takes them in one call, without the interpreter."""
+        if n > 0:
+            self.mj.mj_step(self.model, self.data, nstep=n)
 
     def run(self, seconds: float) -> None:
         self.step(int(round(seconds / self.model.opt.timestep)))
