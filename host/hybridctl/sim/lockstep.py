@@ -68,6 +68,18 @@ LOOK_FRAMES = 3
 SETTLE_S = 0.3
 
 
+_DETECTOR: list[TagDetector] = []
+
+
+def _detector() -> TagDetector:
+    """One tag detector for every lockstep run of this process (a sweep's worker runs its
+    trials one after the other): building tag36h11's decoder was a hundredth of a trial.
+    It keeps no state between frames."""
+    if not _DETECTOR:
+        _DETECTOR.append(TagDetector())
+    return _DETECTOR[0]
+
+
 class LockstepError(RuntimeError):
     pass
 
@@ -136,7 +148,7 @@ class Lockstep:
         self.seen = LiveScene(scene)
         self.watch = judges.Watch()
         self.camera = SyntheticCamera(lambda: self.seen.tags(), base_T_ee=np.eye(4), seed=seed)
-        self.detector = TagDetector()
+        self.detector = _detector()
         # where the host holds the tool (TCP), as a function of simulated seconds
         p, q = HOME
         self.world.place(p - quat_to_matrix(q) @ self.tcp, q)
