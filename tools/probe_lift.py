@@ -7,7 +7,9 @@ little against the cup's wall, then lifted. Prints the cup's height and tilt at 
 
 Found 2026-12-18 (README, "Not yet"): at the defaults the cup comes up 4.7 cm, tilted 24 deg,
 hooked on the inside of its far wall by the loop; over dx -0.015..0.005 m and fz 0.11-0.13 m
-it comes up 1.6-4.7 cm tilted 22-27 deg, with p2 0.03 tilted 18 deg. It is not yet a
+it comes up 1.6-4.7 cm tilted 22-27 deg, with p2 0.03-0.033 tilted 18-20 deg (12 deg once,
+only 10 mm up), and moving the flange 1-3 cm along x before the lift (--shift) changes none
+of it: the hook's geometry sets the tilt. It is not yet a
 grasp: 30 g and 150 g cups stay on the table in the same motion, so the outcome is knife-edge,
 and the stacking criterion wants the cup within 15 deg of upright. Not in a test for that
 reason; a probe to start from.
@@ -38,6 +40,7 @@ def main() -> int:
     ap.add_argument("--p2", type=float, default=0.025, help="their pull once in the cup, and while lifting (m)")
     ap.add_argument("--mass", type=float, default=0.06, help="the cup's mass (kg)")
     ap.add_argument("--lift", type=float, default=0.12, help="how far the flange rises (m)")
+    ap.add_argument("--shift", type=float, default=0.0, help="the flange moved this far along x before the lift (m)")
     ap.add_argument("--plot", default="", help="write the arm's shape at each stage, seen along y, to this PNG")
     a = ap.parse_args()
 
@@ -72,6 +75,8 @@ def main() -> int:
     shot("lowered")
     move(state["p"], 2.0, a.p2)
     shot("opened")
+    if a.shift:
+        move(state["p"] + [a.shift, 0.0, 0.0], 1.0, a.p2)
     move(state["p"] + [0.0, 0.0, a.lift], 2.0, a.p2)
     move(state["p"], 1.0, a.p2)
     shot("lifted")
