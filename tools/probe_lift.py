@@ -9,7 +9,9 @@ Found 2026-12-18 (README, "Not yet"): at the defaults the cup comes up 4.7 cm, t
 hooked on the inside of its far wall by the loop; over dx -0.015..0.005 m and fz 0.11-0.13 m
 it comes up 1.6-4.7 cm tilted 22-27 deg, with p2 0.03-0.033 tilted 18-20 deg (12 deg once,
 only 10 mm up), and moving the flange 1-3 cm along x before the lift (--shift) changes none
-of it: the hook's geometry sets the tilt. It is not yet a
+of it: the hook's geometry sets the tilt. Nor does it carry: lifted 10 cm and then moved
+20-25 cm sideways over 3-10 s, along the loop's plane or across it, the cup slides off the
+hook within the first 5-14 cm and lands upright on the table. It is not yet a
 grasp: 30 g and 150 g cups stay on the table in the same motion, so the outcome is knife-edge,
 and the stacking criterion wants the cup within 15 deg of upright. Not in a test for that
 reason; a probe to start from.
