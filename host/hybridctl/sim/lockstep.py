@@ -31,6 +31,7 @@ USB-CDC timing (frames cross the link within the board's period).
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -68,16 +69,12 @@ LOOK_FRAMES = 3
 SETTLE_S = 0.3
 
 
-_DETECTOR: list[TagDetector] = []
-
-
+@functools.cache
 def _detector() -> TagDetector:
     """One tag detector for every lockstep run of this process (a sweep's worker runs its
     trials one after the other): building tag36h11's decoder was a hundredth of a trial.
     It keeps no state between frames."""
-    if not _DETECTOR:
-        _DETECTOR.append(TagDetector())
-    return _DETECTOR[0]
+    return TagDetector()
 
 
 class LockstepError(RuntimeError):

@@ -11,9 +11,9 @@ the flange's origin against a mocap body at the commanded pose (its length along
 axis is the position error and the rotation vector in the target's frame, exactly the law's
 terms: tests/test_physics.py), so MuJoCo applies it every 1 ms step inside mj_step, its
 damping integrated implicitly; the commanded pose is the mocap body's. (Computed in Python
-and applied as an external wrench every step, it was a fifth of an evaluation's CPU.) Why a flange body rather than the
-7-joint arm: what the soft arm and the objects feel from the Panda under impedance control
-is this spring and damper at the flange; the joints' own limits and reach are judged by
+and applied as an external wrench every step, it was a fifth of an evaluation's CPU.)
+Why a flange body rather than the 7-joint arm: what the soft arm and the objects feel
+from the Panda under impedance control is this spring and damper at the flange; the joints' own limits and reach are judged by
 preflight along the whole path (robot/model.py) before anything runs, and a 7-joint model
 would add 7 bodies of contact-free inertia and the arm's null-space behaviour, which no
 task here depends on.
@@ -418,8 +418,7 @@ class PhysicsWorld:
         self._target_quat = self.data.mocap_quat[mocap]
         # what the controller's gravity compensation holds up: the flange and the soft arm,
         # a constant force (MuJoCo keeps xfrc_applied from step to step)
-        self.comp_n = (IMPEDANCE_MASS_KG + self.spec.arm.mass()) * self.spec.gravity
-        self.data.xfrc_applied[self.flange, 2] = self.comp_n
+        self.data.xfrc_applied[self.flange, 2] = (IMPEDANCE_MASS_KG + self.spec.arm.mass()) * self.spec.gravity
         mujoco.mj_forward(self.model, self.data)
         self.rest = np.array([self.data.ten_length[0], self.data.ten_length[1]])
         self.pull = np.zeros(2)
@@ -471,10 +470,6 @@ class PhysicsWorld:
         x, y, z, w = quat_xyzw
         self._target_pos[:] = pos
         self._target_quat[:] = (w, x, y, z)
-
-    @property
-    def target_pos(self) -> np.ndarray:
-        return np.array(self._target_pos)
 
     def set_pull(self, pulled_m) -> None:
         """How far each servo has pulled its tendon in from the rest length (m); negative
