@@ -89,6 +89,9 @@ Not yet (issue 15): a lift that keeps the object upright. A coil round a standin
 lying on the table is a grip at its foot: lifted by the flange at one side of the coil, a
 cylinder tips out of it, and a tapered cup comes up held but turned 50-170 deg (tried
 2026-12-17, not in a test). The stacking task needs the large cup upright on the small one.
+Contact patches on the arm's geoms (condim 6: torsional and rolling friction) were tried on
+2026-12-18 and change none of this (README, "Not yet"); what a chain of capsules may lack is
+a wrap that resists the cup's turning like a collar, as a band of thick rubber does.
 """
 
 from __future__ import annotations
