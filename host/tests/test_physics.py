@@ -199,6 +199,57 @@ def test_the_wrap_holds_a_light_cylinder_and_lets_a_heavy_one_slip():
     assert w.diverged() == 0
 
 
+def _coiled_round_a_lying_cylinder(mass_kg: float, seconds: float = 3.0) -> tuple[float, float, P.PhysicsWorld]:
+    """The arm hanging from the flange, 0.8 m up, coiled from its seventh segment on round a
+    lying 7 cm cylinder (7 cm long) in mid-air: each segment turned towards the tendons'
+    side by its length over its centre line's distance from the cylinder's axis (the
+    cylinder's radius, the segment's and 6 mm, so that no thick segment end starts inside
+    it), the cylinder put at the centre of the coil, both cables held at the length the
+    coil gives them, and then gravity: (the coil's wrap in deg, how far the cylinder sank
+    in `seconds`, the world)."""
+    r = 0.035
+    cyl = P.CylinderSpec("log", 0.9, 0.9, diameter_m=2 * r, height_m=0.07, mass_kg=mass_kg, z=0.5, lying=True)
+    w = P.PhysicsWorld(P.WorldSpec(objects=[cyl]))
+    m, d, arm = w.model, w.data, w.spec.arm
+    flange = np.array([0.5, 0.0, 0.8])
+    w.place(flange, P.DOWN_XYZW)
+    turns = [arm.seg_len / (r + arm.segment(i)[0] + 0.006) for i in range(6, arm.segments)]
+    for i, th in zip(range(6, arm.segments), turns):
+        d.qpos[m.joint(f"by{i}").qposadr[0]] = th  # +y: the arm's +x side, the tendons'
+    w.mj.mj_forward(m, d)
+    pts = np.array([d.xpos[m.body(f"seg{i}").id] for i in range(6, arm.segments)] + [w.tip_pos()])
+    # the coil's centre: a least-squares circle through its joints, in the x-z plane
+    A = np.c_[2 * pts[:, 0], 2 * pts[:, 2], np.ones(len(pts))]
+    cx, cz, _ = np.linalg.lstsq(A, pts[:, 0] ** 2 + pts[:, 2] ** 2, rcond=None)[0]
+    qa = m.joint(m.body("log").jntadr[0]).qposadr[0]
+    d.qpos[qa : qa + 3] = [cx, flange[1], cz]
+    d.qpos[qa + 3 : qa + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # axis along y
+    d.qvel[:] = 0
+    w.mj.mj_forward(m, d)
+    assert min((d.contact[i].dist for i in range(d.ncon)), default=0.0) > -1e-3  # nothing starts inside
+    w.set_pull(w.rest - np.array(d.ten_length[:2]))
+    z0 = w.body_pos("log")[2]
+    w.run(seconds)
+    return math.degrees(sum(turns)), float(z0 - w.body_pos("log")[2]), w
+
+
+def test_a_coil_round_a_lying_cylinder_holds_it_against_gravity_up_to_some_mass():
+    """The grip against gravity (issue 15, item 7): the arm coiled 310 deg round a lying 7 cm
+    cylinder in mid-air, the cables held, holds 10 g (it sinks 13-20 mm into the coil as
+    the coil gives) and lets 30 g and more fall out: the coil opens under the load where its
+    moment is largest, the tendons' one tension curling the rest tighter. The paper's
+    objects are 75-300 g, which is why nothing is lifted yet (README, "Not yet"). Wound
+    5-20 mm tighter than the coil's own length it holds no more."""
+    wrap, sank_10, w = _coiled_round_a_lying_cylinder(0.01)
+    _, sank_30, _ = _coiled_round_a_lying_cylinder(0.03)
+    _, sank_150, w150 = _coiled_round_a_lying_cylinder(0.15)
+    print(f"coil {wrap:.0f} deg; sank 10 g {sank_10 * 1000:.0f} mm, 30 g {sank_30 * 1000:.0f} mm, 150 g {sank_150 * 1000:.0f} mm")
+    assert 300 < wrap < 320, wrap
+    assert sank_10 < 0.03, sank_10
+    assert sank_30 > 0.3 and sank_150 > 0.3, (sank_30, sank_150)
+    assert w.diverged() == 0 and w150.diverged() == 0
+
+
 def _run_board(bus, tmp_path, ref_um: int, hang_guard_s: float = 60.0):
     """The real firmware (CPython runtime) with this bus; a tendon-1 reference streamed in
     RUN at 50 Hz until the tendon has come to rest (its length within 0.1 mm over a second

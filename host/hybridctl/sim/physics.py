@@ -79,7 +79,10 @@ mm below the flange): held by its base it hangs, and the tasks lay it on the tab
 pulled tendon curls the arm towards its side. Lying on the table beside a standing 7 cm,
 150 g cylinder, both tendons wound 30 mm, it wraps the cylinder by 320 deg and a 0.4 m drag
 takes it along upright: the pulling task's mechanism, as in the platform's push_red
-recording (the tool tilted over the table, about 25 mm of tendon).
+recording (the tool tilted over the table, about 25 mm of tendon). Against gravity the
+grip is weak: coiled 310 deg round a lying 7 cm cylinder in mid-air, the cables held, it
+holds 10 g and lets 30 g fall out, its coil opening where it hangs while the tendons' one
+tension curls the rest tighter.
 
 The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a base and a
 wall of boxes, flat goal markers, two walls with an opening between them; sim/outcomes.py judges a run by them with the paper's
@@ -180,21 +183,25 @@ class SoftArmSpec:
 
 @dataclass
 class CylinderSpec:
-    """A free cylinder standing on the table (the paper's objects: 6.5-8 cm, 75-300 g)."""
+    """A free cylinder standing on the table (the paper's objects: 6.5-8 cm, 75-300 g), or
+    lying on its side, its axis along y."""
 
     name: str
     x: float
     y: float
     diameter_m: float = 0.07
-    height_m: float = 0.12
+    height_m: float = 0.12  # its length along its axis
     mass_kg: float = 0.15
     friction: float = 0.6
     z: float | None = None  # the bottom's height (default: on the table)
+    lying: bool = False
 
     def xml(self, table_z: float) -> str:
-        z = (table_z if self.z is None else self.z) + self.height_m / 2
+        up = self.diameter_m / 2 if self.lying else self.height_m / 2
+        z = (table_z if self.z is None else self.z) + up
+        turn = ' euler="90 0 0"' if self.lying else ""
         return (
-            f'<body name="{self.name}" pos="{self.x} {self.y} {z}"><freejoint/>'
+            f'<body name="{self.name}" pos="{self.x} {self.y} {z}"{turn}><freejoint/>'
             f'<geom type="cylinder" size="{self.diameter_m / 2} {self.height_m / 2}" mass="{self.mass_kg}" '
             f'friction="{self.friction} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.8 0.1 0.1 1"/></body>'
         )
