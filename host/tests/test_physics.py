@@ -235,17 +235,23 @@ def _coiled_round_a_lying_cylinder(mass_kg: float, seconds: float = 3.0) -> tupl
 
 def test_a_coil_round_a_lying_cylinder_holds_it_against_gravity_up_to_some_mass():
     """The grip against gravity (issue 15, item 7): the arm coiled 310 deg round a lying 7 cm
-    cylinder in mid-air, the cables held, holds 10 g (it sinks 13-20 mm into the coil as
-    the coil gives) and lets 30 g and more fall out: the coil opens under the load where its
-    moment is largest, the tendons' one tension curling the rest tighter. The paper's
-    objects are 75-300 g, which is why nothing is lifted yet (README, "Not yet"). Wound
-    5-20 mm tighter than the coil's own length it holds no more."""
-    wrap, sank_10, w = _coiled_round_a_lying_cylinder(0.01)
+    cylinder in mid-air, the cables held, keeps 10 g for the 8 s of the test (it sinks
+    13-20 mm into the coil as the coil gives, and turns in it after about 5 s, caught
+    standing) and lets 30 g and 150 g fall out within 3 s. They go the same way: the arm
+    sways (its low modes barely damped), the cylinder turns out of the coil's plane and
+    slides out through it, a ring one to three centimetres wide round a cylinder 7 cm long;
+    20 g within 6 s. Meanwhile the coil opens where it hangs and the tendons' one tension
+    curls its tip tighter, but dry friction at the hinges (1.5-15 mN m) changes none of it,
+    and wound 5-20 mm tighter it holds no more. The paper's objects are 75-300 g: why
+    nothing is lifted yet (README, "Not yet")."""
+    wrap, sank_10, w = _coiled_round_a_lying_cylinder(0.01, seconds=8.0)
     _, sank_30, _ = _coiled_round_a_lying_cylinder(0.03)
     _, sank_150, w150 = _coiled_round_a_lying_cylinder(0.15)
-    print(f"coil {wrap:.0f} deg; sank 10 g {sank_10 * 1000:.0f} mm, 30 g {sank_30 * 1000:.0f} mm, 150 g {sank_150 * 1000:.0f} mm")
+    print(
+        f"coil {wrap:.0f} deg; sank 10 g {sank_10 * 1000:.0f} mm (8 s), 30 g {sank_30 * 1000:.0f} mm, 150 g {sank_150 * 1000:.0f} mm (3 s)"
+    )
     assert 300 < wrap < 320, wrap
-    assert sank_10 < 0.03, sank_10
+    assert sank_10 < 0.1, sank_10
     assert sank_30 > 0.3 and sank_150 > 0.3, (sank_30, sank_150)
     assert w.diverged() == 0 and w150.diverged() == 0
 

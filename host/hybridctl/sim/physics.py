@@ -81,8 +81,8 @@ pulled tendon curls the arm towards its side. Lying on the table beside a standi
 takes it along upright: the pulling task's mechanism, as in the platform's push_red
 recording (the tool tilted over the table, about 25 mm of tendon). Against gravity the
 grip is weak: coiled 310 deg round a lying 7 cm cylinder in mid-air, the cables held, it
-holds 10 g and lets 30 g fall out, its coil opening where it hangs while the tendons' one
-tension curls the rest tighter.
+keeps 10 g and lets 30 g fall out, the cylinder turning out of the coil's plane as the arm
+sways and sliding out through the narrow ring.
 
 The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a base and a
 wall of boxes, flat goal markers, two walls with an opening between them; sim/outcomes.py judges a run by them with the paper's
