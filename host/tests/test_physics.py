@@ -213,17 +213,17 @@ def _coiled_round_a_lying_cylinder(mass_kg: float, seconds: float = 3.0) -> tupl
     m, d, arm = w.model, w.data, w.spec.arm
     flange = np.array([0.5, 0.0, 0.8])
     w.place(flange, P.DOWN_XYZW)
-    turns = [arm.seg_len / (r + arm.segment(i)[0] + 0.006) for i in range(6, arm.segments)]
-    for i, th in zip(range(6, arm.segments), turns):
+    coil = range(6, arm.segments)
+    turns = [arm.seg_len / (r + arm.segment(i)[0] + 0.006) for i in coil]
+    for i, th in zip(coil, turns):
         d.qpos[m.joint(f"by{i}").qposadr[0]] = th  # +y: the arm's +x side, the tendons'
     w.mj.mj_forward(m, d)
-    pts = np.array([d.xpos[m.body(f"seg{i}").id] for i in range(6, arm.segments)] + [w.tip_pos()])
+    pts = np.array([d.xpos[m.body(f"seg{i}").id] for i in coil] + [w.tip_pos()])
     # the coil's centre: a least-squares circle through its joints, in the x-z plane
     A = np.c_[2 * pts[:, 0], 2 * pts[:, 2], np.ones(len(pts))]
     cx, cz, _ = np.linalg.lstsq(A, pts[:, 0] ** 2 + pts[:, 2] ** 2, rcond=None)[0]
     qa = m.joint(m.body("log").jntadr[0]).qposadr[0]
-    d.qpos[qa : qa + 3] = [cx, flange[1], cz]
-    d.qpos[qa + 3 : qa + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # axis along y
+    d.qpos[qa : qa + 3] = [cx, flange[1], cz]  # still lying as the model has it (place: qpos0)
     d.qvel[:] = 0
     w.mj.mj_forward(m, d)
     assert min((d.contact[i].dist for i in range(d.ncon)), default=0.0) > -1e-3  # nothing starts inside

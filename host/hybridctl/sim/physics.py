@@ -13,8 +13,9 @@ terms: tests/test_physics.py), so MuJoCo applies it every 1 ms step inside mj_st
 damping integrated implicitly; the commanded pose is the mocap body's. (Computed in Python
 and applied as an external wrench every step, it was a fifth of an evaluation's CPU.)
 Why a flange body rather than the 7-joint arm: what the soft arm and the objects feel
-from the Panda under impedance control is this spring and damper at the flange; the joints' own limits and reach are judged by
-preflight along the whole path (robot/model.py) before anything runs, and a 7-joint model
+from the Panda under impedance control is this spring and damper at the flange; the
+joints' own limits and reach are judged by preflight along the whole path (robot/model.py)
+before anything runs, and a 7-joint model
 would add 7 bodies of contact-free inertia and the arm's null-space behaviour, which no
 task here depends on.
 
