@@ -31,7 +31,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
 sys.path.insert(0, os.path.join(ROOT, "host"))
 
-from hybridctl.transport import Demo, Keypoint, Options, load_demo, load_keypoints, transport  # noqa: E402
+from hybridctl.transport import Demo, Keypoint, Options, load_demo, load_keypoints, preflight, transport  # noqa: E402
 from hybridctl.transport.core import match_keypoints, retarget  # noqa: E402
 
 
@@ -109,6 +109,25 @@ def main() -> int:
                     "    goal walls_red: <= 5 ms (%s), >= 20x the baseline (%s)"
                     % ("met" if o <= 5 else "NOT met", "met" if b / o >= 20 else "NOT met")
                 )
+        print("  preflight: the simulated Panda along each trial (authors' settings: --linear translation),")
+        print("  median over trials; beside it the same simulation at a 1 ms step, and the transport's own time")
+        print("  %-14s %8s %10s %10s %8s %12s" % ("task", "plan_s", "pre_ms", "1ms_ms", "ratio", "transport_ms"))
+        for task in ("dynamic_grasp", "push_red", "walls_red", "stack_two"):
+            demo = load_demo(os.path.join(SEED, task, "demo.npz"), rate=20.0)
+            kp = os.path.join(SEED, task, "keypoints.json")
+            with open(kp) as f:
+                trials = [t["trial"] for t in json.load(f)["targets"]]
+            pre, fine, tr_ms, plan_s = [], [], [], 0.0
+            for trial in trials:
+                res = transport(demo, load_keypoints(kp, trial=trial), Options(linear="translation"))
+                plan_s = float(res.t[-1])
+                tr_ms.append(res.timing_ms["total_ms"])
+                pre.append(median_ms(lambda res=res: preflight.check(res), 3))
+                fine.append(median_ms(lambda res=res: preflight.check(res, controller=preflight.Controller(step_s=0.001)), 1))
+            p_ms, f_ms = statistics.median(pre), statistics.median(fine)
+            print("  %-14s %8.1f %10.0f %10.0f %7.1fx %12.2f" % (task, plan_s, p_ms, f_ms, f_ms / p_ms, statistics.median(tr_ms)))
+            if task == "walls_red":
+                print("    goal walls_red (1197 samples): preflight <= 500 ms (%s)" % ("met" if p_ms <= 500 else "NOT met"))
     else:
         print("  seed recordings not found at ../shared/data/seed_experiments: seed runs skipped")
     print("  scale: 30,000 samples (10 min at 50 Hz)")

@@ -20,7 +20,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,7 +125,14 @@ def _stats(a: np.ndarray) -> dict:
 
 
 class RateLoop:
-    def __init__(self, rate_hz: float, name: str = "loop", spin_s: float = 0.0005) -> None:
+    def __init__(
+        self,
+        rate_hz: float,
+        name: str = "loop",
+        spin_s: float = 0.0005,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate must be positive, got {rate_hz}")
         self.rate = rate_hz
@@ -137,6 +144,7 @@ class RateLoop:
         self.overruns = 0
         self.realtime = "not run"
         self._stop = False
+        self._clock, self._sleep = clock, sleep  # a simulated clock in tests
 
     def stop(self) -> None:
         self._stop = True
@@ -165,20 +173,22 @@ class RateLoop:
             sys.setswitchinterval(old_switch)
 
     def _run(self, steps: int | None, duration_s: float | None) -> Iterator[int]:
-        t0 = time.perf_counter()
+        clock = self._clock
+        t0 = clock()
         deadline = t0
         k = 0
         while not self._stop and (steps is None or k < steps) and (duration_s is None or deadline - t0 < duration_s):
-            now = time.perf_counter()
+            now = clock()
             wait = deadline - now
             if wait > self.spin_s:
-                time.sleep(wait - self.spin_s)
-            while time.perf_counter() < deadline:
-                pass
-            start = time.perf_counter()
+                self._sleep(wait - self.spin_s)
+            while clock() < deadline:
+                if self._sleep is not time.sleep:
+                    self._sleep(deadline - clock())  # a simulated clock moves only when slept
+            start = clock()
             self.starts.append(start)
             yield k
-            end = time.perf_counter()
+            end = clock()
             self.costs.append(end - start)
             k += 1
             deadline += self.period
@@ -239,10 +249,30 @@ class PlanClock:
         self.stalls: list[tuple[float, float]] = []  # (plan time, gap s)
         self.gap = 0.0  # before the step just begun, when it was a stall
         self._periods = 0.0
+        self._proposed = (0.0, 0.0)  # (plan time, periods) of the last proposal
         self._last: float | None = None
 
-    def advance(self, now: float) -> float:
-        """The plan time for the step that starts at wall time `now`."""
+    def propose(self, now: float) -> float:
+        """The plan time for a step that starts at wall time `now` (nothing changes until
+        `commit`: a step that sends nothing leaves the plan where it was)."""
+        if self._last is None:
+            return self.t
+        gap = now - self._last
+        if gap > STALL_PERIODS * self.period:
+            return self.t  # a stall: the plan resumes from where the arm held, at speed 0
+        speed = 1.0 if self.ramp_from is None else smoothstep((now - self.ramp_from) / RAMP_S)
+        # the wall time since the last step, in periods. On a simulated clock the steps are
+        # a period apart to the last bits: whole periods, so that plan times stay exact
+        periods = gap / self.period
+        total = self._periods + speed * (1.0 if abs(periods - 1.0) < 1e-9 else periods)
+        t = min(total * self.period, self.end)
+        t = self.end if self.end - t < 1e-6 * self.period else t
+        self._proposed = (t, total)
+        return t
+
+    def commit(self, now: float, tau: float) -> None:
+        """The step at wall time `now` sent the plan at time `tau` (what `propose` gave, or
+        less: a governor cut it short)."""
         self.gap = 0.0
         if self._last is not None:
             gap = now - self._last
@@ -250,17 +280,21 @@ class PlanClock:
                 self.gap = gap
                 self.stalls.append((self.t, gap))
                 self.ramp_from = now
-            speed = 1.0 if self.ramp_from is None else smoothstep((now - self.ramp_from) / RAMP_S)
-            # the wall time since the last step, in periods (after a stall the speed is 0:
-            # the plan resumes where the arm held). On a simulated clock the steps are a
-            # period apart to the last bits: whole periods, so that plan times stay exact
-            periods = gap / self.period
-            self._periods += speed * (1.0 if abs(periods - 1.0) < 1e-9 else periods)
-            self.t = min(self._periods * self.period, self.end)
-            if self.end - self.t < 1e-6 * self.period:
-                self.t = self.end
+        tau = min(max(tau, self.t), self.end)
+        # the proposal's own count of periods when it is what was sent (exact on a stepped clock)
+        self._periods = self._proposed[1] if self._proposed[0] == tau else tau / self.period
+        self.t = tau
         self._last = now
-        return self.t
+
+    def waited(self, now: float) -> float:
+        """The wall time since the last step that was sent (0 before the first)."""
+        return 0.0 if self._last is None else now - self._last
+
+    def advance(self, now: float) -> float:
+        """The plan time for the step that starts at wall time `now`, taken."""
+        tau = self.propose(now)
+        self.commit(now, tau)
+        return tau
 
     @property
     def done(self) -> bool:

@@ -28,7 +28,8 @@ from .recording import LiveOnly, Recorder
 from .rig import Rig
 from .robot.base import RobotError
 from .robot.model import PANDA, ArmModel
-from .session import CameraStreamer, Clock, SessionError, now_us, record_board_events, record_state
+from .session import CameraStreamer, Clock, SessionError, record_board_events, record_state
+from .stream import Fresh, StreamLimits, Target, TargetStream
 from .task import Task
 from .transport import Options, TransportError, preflight, transport
 from .transport.core import Demo, Keypoint, Result, choose_demo
@@ -36,6 +37,7 @@ from .transport.io import keypoints_to_json
 
 # board events that end a run: the board has left RUN (or is about to) on its own
 ENDS_RUN = ("SERVO_FAULT", "BUS_TIMEOUT", "REF_TIMEOUT", "HOST_TIMEOUT")
+SERVO_REV_S = 55.0 / 60.0  # the MX-28's no-load speed at 12 V (e-manual): 55 rev/min
 
 
 @dataclass
@@ -89,11 +91,34 @@ def plan(
     except TransportError as e:
         raise SessionError(f"transport failed: {e}") from None
     t_ms = (time.perf_counter() - t0) * 1e3
-    ws = preflight.Workspace(task.workspace_low, task.workspace_high)
-    ctl = preflight.Controller(arm, task.stiffness_trans, task.stiffness_rot, task.tcp_m)
-    lim = preflight.Limits(sigma_contact_m=task.sigma_contact_m)
-    rep = preflight.check(res, ws, lim, speed=opts.speed, controller=ctl, tendon_limits_m=tendon_limits_m)
+    rep = preflight.check(
+        res,
+        preflight.Workspace(task.workspace_low, task.workspace_high),
+        preflight_limits(task),
+        speed=opts.speed,
+        controller=preflight_controller(task, arm),
+        tendon_limits_m=tendon_limits_m,
+        table_z=task.table_z,
+    )
     return demo, res, rep, t_ms
+
+
+def preflight_controller(task: Task, arm: ArmModel = PANDA) -> preflight.Controller:
+    """The simulated arm preflight judges a plan of `task` on: its stiffness, tool and load."""
+    return preflight.Controller(
+        arm,
+        task.stiffness_trans,
+        task.stiffness_rot,
+        task.tcp_m,
+        task.load_kg,
+        task.load_com_m,
+        rigid_length_m=task.rigid_length_m,
+        rigid_radius_m=task.rigid_radius_m,
+    )
+
+
+def preflight_limits(task: Task) -> preflight.Limits:
+    return preflight.Limits(sigma_contact_m=task.sigma_contact_m, force_n=task.force_n, contact_n=task.contact_n)
 
 
 def run(
@@ -170,20 +195,32 @@ def _fault_note(board) -> str:
 class Executor:
     """Streams one transported plan: approach, enter RUN, stream, end safely, report."""
 
-    def __init__(self, rig: Rig, res: Result, result: RunResult, rec: Recorder | None, clock: Clock, status=None) -> None:
+    def __init__(
+        self,
+        rig: Rig,
+        res: Result,
+        result: RunResult,
+        rec: Recorder | None,
+        clock: Clock,
+        status=None,
+        now: Callable[[], float] = time.perf_counter,
+        loop: RateLoop | None = None,
+    ) -> None:
         self.rig = rig
+        self.now = now  # the stream's clock (s): the wall clock, or a simulated one in tests
         self.res = res
         self.result = result
         self.rec = rec
         self.clock = clock
         self.status = status
-        self.loop = RateLoop(rig.task.rate_hz, "run")
+        self.loop = loop or RateLoop(rig.task.rate_hz, "run")
         self.actual: list[np.ndarray] = []
         self.commanded: list[np.ndarray] = []
         self.t_exec: list[float] = []
         self.cam: CameraStreamer | None = None
         self.streaming = False
         self.plan_clock: PlanClock | None = None
+        self.target_stream: TargetStream | None = None
         self.ref_timeout_s = math.inf  # the board's reference watchdog, read at the start
         self._t = res.t - res.t[0]  # the plan's time and its linear part, for sampling at any time
         self._lin = np.column_stack([res.pos, res.tendon])
@@ -255,25 +292,35 @@ class Executor:
 
     def stream(self) -> None:
         """Each period the plan at the plan clock's time: the pose to the arm, the tendon
-        references to the board. A stall longer than the board's reference watchdog ends the
-        run (the board holds the tendons by then); a shorter one costs only time."""
+        references to the board, sampled, stamped and sent in one step (stream.py: never a
+        stale target, and every one within the Panda's limits from those before it). A stall
+        longer than the board's reference watchdog ends the run (the board holds the tendons
+        by then); a shorter one costs only time."""
         rig, rec, clock = self.rig, self.rec, self.clock
         plan = self.plan_clock = PlanClock(1.0 / rig.task.rate_hz, float(self._t[-1]))
+        stream = self.target_stream = TargetStream(plan, self._at, clock=self.now, limits=self.stream_limits())
+        last_sent: float | None = None
         for k in self.loop.run():
-            tau = plan.advance(time.perf_counter())
-            if plan.gap >= self.ref_timeout_s:
-                raise SessionError(self._stall_message(plan.stalls[-1]))
-            pos, quat, tendon = self._at(tau)
-            t_sent = now_us()
-            sent = rig.robot.send_target(pos, quat)
-            rig.board.send_ref(tendon[0] * 1e6, tendon[1] * 1e6)
+            # held up longer than the board's reference watchdog: the board holds the tendons
+            # by now, and nothing more is sent
+            waited = plan.waited(self.now())
+            if waited >= self.ref_timeout_s:
+                raise SessionError(self._stall_message((plan.t, waited)))
+            step = stream.step(self._send)
+            if step.sent is None:
+                continue
+            gap = 0.0 if last_sent is None else step.sent.t - last_sent
+            last_sent = step.sent.t
+            sent = step.sent.target
             p = rig.robot.pose()
             self.actual.append(p.pos)
-            self.commanded.append(sent)
-            self.t_exec.append(tau)
+            self.commanded.append(sent.pos)
+            self.t_exec.append(step.sent.tau)
             if rec is not None:
                 rec.pose(clock.ns(p.t_us), p.pos, p.quat)
-                self._record_target(t_sent, sent, quat)
+                self._record_target(step.sent.t * 1e6, sent.pos, sent.quat)
+            if gap >= self.ref_timeout_s:  # held up inside the step: the board held meanwhile
+                raise SessionError(self._stall_message((step.sent.tau, gap)))
             evs = record_board_events(rec, clock, rig.board, self.result.events)
             # what ended the run: a watchdog or fault event, else the board leaving RUN (a
             # loop-stall fault announces itself only by its mode)
@@ -282,18 +329,33 @@ class Executor:
                 raise SessionError(self._event_message(ending[0]))
             if self.status and k % 50 == 0:
                 err_mm = np.linalg.norm(self.actual[-1] - self.commanded[-1]) * 1000
-                self.status(f"run {tau:5.1f}/{plan.end:.1f} s  tracking {err_mm:5.1f} mm")
+                self.status(f"run {plan.t:5.1f}/{plan.end:.1f} s  tracking {err_mm:5.1f} mm")
             if plan.done:
                 break
 
-    def _at(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def stream_limits(self) -> StreamLimits:
+        """The Panda's Cartesian limits, and the tendons' rate: what their servos can wind at
+        the board's pulley radius (the MX-28's no-load speed, 55 rev/min at 12 V, e-manual)."""
+        r = self.rig.board.get_param("pulley_radius_um") * 1e-6
+        return StreamLimits(tendon_v=2.0 * math.pi * r * SERVO_REV_S, min_dt=0.75 / self.rig.task.rate_hz)
+
+    def _send(self, target: Target, fresh: Fresh) -> tuple[float, Target] | None:
+        """The arm's target (if still fresh when the write starts), then the tendons'."""
+        out = self.rig.robot.send_fresh(target, fresh, self.now)
+        # the references as young as the arm's target, or none this step (the board keeps
+        # the last until the next, within its reference watchdog)
+        if out is not None and target.tendon is not None and fresh.young(self.now()):
+            self.rig.board.send_ref(target.tendon[0] * 1e6, target.tendon[1] * 1e6)
+        return out
+
+    def _at(self, tau: float) -> Target:
         """The plan at plan time tau: positions and tendons interpolated, orientation slerped
         (on the plan's own samples, tau lands on them: u is 0)."""
         ii, uu = resample_index(self._t, np.array([tau]))
         i, u = int(ii[0]), float(uu[0])
         lin = self._lin[i] + (self._lin[i + 1] - self._lin[i]) * u
         q = self.res.quat[i] if u == 0.0 else slerp_at(self.res.quat[i : i + 2], np.array([0]), np.array([u]))[0]
-        return lin[:3], q, lin[3:5]
+        return Target(lin[:3], q, lin[3:5])
 
     def _stall_message(self, stall: tuple[float, float]) -> str:
         tau, gap = stall
@@ -347,6 +409,12 @@ class Executor:
             result.t_exec = np.array(self.t_exec)
         if self.plan_clock is not None:
             result.stalls = list(self.plan_clock.stalls)
+        ts = self.target_stream
+        if ts is not None and (ts.skips or ts.cuts or ts.late):
+            result.events.append(
+                f"stream: {ts.skips} steps sent nothing (stale, or no target within the arm's limits yet), "
+                f"{ts.cuts} cut short by the limits, {ts.late} taken by the arm late"
+            )
         if self.rec is not None:
             report = {
                 "loop": result.loop.line(),

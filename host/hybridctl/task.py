@@ -69,6 +69,8 @@ class Task:
     tcp_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.28]))
     load_kg: float = 0.87
     load_com_m: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.12]))
+    rigid_length_m: float = 0.06  # the tool's rigid part on the flange (preflight's table check)
+    rigid_radius_m: float = 0.05
     speed: float = 1.0
     rate_hz: float = 50.0
     camera_hz: float = 50.0  # the camera stream during teach and run (tag detections recorded)
@@ -79,6 +81,8 @@ class Task:
     orientation: str = "jacobian"
     keep_z: bool = True
     sigma_contact_m: float = 0.05
+    force_n: float = 40.0  # preflight: the steady force of a target held beyond reach
+    contact_n: float = 20.0  # preflight: the rigid tool held on the table
     sim_scene: dict[int, np.ndarray] = field(default_factory=dict)
     sim_random_low: np.ndarray = field(default_factory=lambda: np.array([0.38, -0.3]))
     sim_random_high: np.ndarray = field(default_factory=lambda: np.array([0.62, 0.3]))
@@ -148,6 +152,10 @@ class _Robot(BaseModel):
     tcp_m: Vec3 = [0.0, 0.0, 0.28]
     load_kg: float = _lim(0.0, 3.0, 0.87)  # the Panda's payload is 3 kg
     load_com_m: Vec3 = [0.0, 0.0, 0.12]
+    # the tool's rigid part (the soft arm's case and the camera) as a cylinder on the flange's
+    # axis: preflight keeps it off the table (transport/preflight.py)
+    rigid_length_m: float = _lim(0.0, 0.5, 0.06)
+    rigid_radius_m: float = _lim(0.0, 0.3, 0.05)
 
 
 class _Execution(BaseModel):
@@ -169,6 +177,10 @@ class _Transport(BaseModel):
 class _Preflight(BaseModel):
     model_config = _STRICT
     sigma_contact_m: float = _lim(0.001, 1.0, 0.05)
+    # transport/preflight.py: the steady force a target held beyond reach may press with, and
+    # the force the rigid tool may press on the table with (N)
+    force_n: float = _lim(1.0, 500.0, 40.0)
+    contact_n: float = _lim(1.0, 500.0, 20.0)
 
 
 class _Step(BaseModel):
@@ -350,6 +362,8 @@ def load(path_or_name: str) -> Task:
         tcp_m=np.array(r.tcp_m, dtype=float),
         load_kg=r.load_kg,
         load_com_m=np.array(r.load_com_m, dtype=float),
+        rigid_length_m=r.rigid_length_m,
+        rigid_radius_m=r.rigid_radius_m,
         speed=ex.speed,
         rate_hz=ex.rate_hz,
         camera_hz=ex.camera_hz,
@@ -360,6 +374,8 @@ def load(path_or_name: str) -> Task:
         orientation=tr.orientation,
         keep_z=tr.keep_z,
         sigma_contact_m=f.preflight.sigma_contact_m,
+        force_n=f.preflight.force_n,
+        contact_n=f.preflight.contact_n,
         text=text,
     )
     _physical(task, path)

@@ -33,8 +33,9 @@ def fake_panda_py() -> types.ModuleType:
     ctl = types.ModuleType("panda_py.controllers")
 
     class CartesianImpedance:
-        def __init__(self, impedance, damping_ratio, nullspace_stiffness):
+        def __init__(self, impedance, damping_ratio, nullspace_stiffness, filter_coeff=1.0):
             self.impedance = impedance
+            self.filter_coeff = filter_coeff
             self.sent: list[np.ndarray] = []
 
         def set_control(self, pos, quat):
@@ -231,3 +232,23 @@ def test_the_panda_adapter_streams_only_after_start_impedance(monkeypatch):
     assert np.allclose(r.pose().pos, HOME)
     r.disconnect()
     assert r.panda is None
+
+
+def test_the_panda_adapter_filters_its_targets_as_preflight_simulates(monkeypatch):
+    # the 50 Hz targets go through panda-py's target filter with the time constant
+    # robot/dynamics.py's law has for the Panda (an exponential average at 1 kHz)
+    pp = fake_panda_py()
+    monkeypatch.setitem(sys.modules, "panda_py", pp)
+    monkeypatch.setitem(sys.modules, "panda_py.controllers", pp.controllers)
+    from hybridctl.robot import dynamics
+    from hybridctl.robot.franka import PandaRobot
+    from hybridctl.robot.model import PANDA
+
+    r = PandaRobot("10.0.0.2", LIMITS)
+    r.connect()
+    r.start_impedance(1000.0, 35.0)
+    law = dynamics.adapter_law(PANDA)
+    assert law.filter_s > 0 and not law.interpolate
+    # one tick of the filter moves the set-point by 1 - exp(-1 ms / tau) of the way
+    assert r.panda.controller.filter_coeff == pytest.approx(1.0 - np.exp(-0.001 / law.filter_s))
+    r.disconnect()

@@ -481,14 +481,15 @@ def test_the_chain_has_the_published_ready_pose():
         np.testing.assert_allclose((p2 - p) / 1e-7, J[:3, i], atol=1e-5)
 
 
-def _straight(n=400, rate=50.0, start=(0.45, -0.1, 0.3), end=(0.45, 0.1, 0.3), yaw_deg=0.0):
+def _straight(n=400, rate=50.0, start=(0.45, -0.1, 0.3), end=(0.45, 0.1, 0.3), yaw_deg=0.0, hold=0):
     s = np.linspace(0, 1, n)
     s = s * s * (3 - 2 * s)
+    s = np.concatenate([s, np.ones(hold)])
     pos = np.array(start) + np.outer(s, np.array(end) - np.array(start))
     base = rot([1, 0, 0], np.pi)  # tool down
     quat = matrix_to_quat(np.array([rot_z(np.radians(yaw_deg) * si) @ base for si in s]))
     tags = [Keypoint(10, pos[n // 3] + [0.0, 0.0, -0.05]), Keypoint(11, pos[2 * n // 3] + [0.0, 0.0, -0.05])]
-    return Demo(np.arange(n) / rate, pos, quat, np.zeros((n, 2)), tags, "straight")
+    return Demo(np.arange(len(s)) / rate, pos, quat, np.zeros((len(s), 2)), tags, "straight")
 
 
 def _by_check(rep):
@@ -504,22 +505,33 @@ def test_a_turn_past_joint_7s_stop_is_refused_naming_the_joint():
     assert rep.joints is not None and rep.joints.q.shape[1] == 7
 
 
-def test_an_unreachable_pose_is_refused_with_its_distance():
-    far = _straight(end=(1.05, 0.1, 0.3))
+def test_a_target_far_beyond_reach_is_refused_by_the_force_it_would_hold():
+    far = _straight(end=(1.6, 0.1, 0.3), hold=60)
     rep = preflight.check(transport(far, far.source))
-    f = _by_check(rep)["reach"]
-    assert not f.ok and "from the shoulder" in f.message, f.message
+    f = _by_check(rep)["force"]
+    assert not f.ok and "beyond its reach" in f.message and f.value > 300, f.message
 
 
-def test_the_arm_motion_is_the_impedance_response():
-    # a 5 cm step in the reference: the arm gets there critically damped (no overshoot)
-    # in about 5/omega, omega = sqrt(k/m) = 18 rad/s
-    t = np.arange(50) / 50.0
-    pos = np.where(t[:, None] < 0.1, 0.0, 1.0) * [0.05, 0.0, 0.0] + [0.45, 0.0, 0.3]
-    quat = np.tile([1.0, 0.0, 0.0, 0.0], (50, 1))
-    tm, x, _q = preflight.arm_motion(t, pos, quat, preflight.Controller())
-    assert x[:, 0].max() <= 0.5 + 1e-9 and abs(x[-1, 0] - 0.5) < 1e-4
-    assert abs(x[np.searchsorted(tm, 0.12 + 5 / 18.26), 0] - 0.5) < 0.05 * 0.05
+def test_a_path_through_the_table_is_refused_with_its_depth_and_force():
+    demo = _straight(start=(0.45, -0.1, 0.12), end=(0.45, 0.1, 0.12))
+    ok = preflight.check(transport(demo, demo.source), table_z=0.0)
+    assert _by_check(ok)["table"].ok, ok.summary()
+    # the table 26 cm over the tool point, the soft arm pressed flat under it: the case (6 cm
+    # under the flange, 28 cm above the tool point) 4 cm into it, the objects' tags on it
+    low = _straight(start=(0.45, -0.1, 0.2), end=(0.45, 0.1, 0.2))
+    low.source = [Keypoint(k.tag_id, k.position * [1, 1, 0] + [0, 0, 0.46]) for k in low.source]
+    f = _by_check(preflight.check(transport(low, low.source), table_z=0.46))["table"]
+    assert not f.ok and "rigid tool 40 mm into it" in f.message and "40 N" in f.message, f.message
+
+
+def test_a_pass_through_a_singular_configuration_at_speed_is_refused():
+    # out to the edge of reach and back in 1.2 s: the arm stretched straight and bent again
+    s = np.concatenate([np.linspace(0, 1, 60), np.linspace(1, 0, 60), np.zeros(60)])
+    pos = np.array([0.45, 0.0, 0.3]) + np.outer(s, [0.65, 0.0, 0.0])
+    quat = np.tile(matrix_to_quat(rot([1, 0, 0], np.pi)[None])[0], (len(s), 1))
+    demo = Demo(np.arange(len(s)) / 50.0, pos, quat, np.zeros((len(s), 2)), _straight().source, "out-and-back")
+    f = _by_check(preflight.check(transport(demo, demo.source)))["singularity"]
+    assert not f.ok and "at speed" in f.message, f.message
 
 
 def test_preflight_judges_the_motion_not_the_corners_of_a_resampled_recording(seed_dir):

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..geometry import slerp2
 from ..loop import PlanClock, RateLoop, smoothstep
+from ..stream import Fresh, StreamLimits, Target, TargetStream
 from .model import PANDA, ArmModel
 
 APPROACH_PERIOD_S = 0.02  # the approach streams at 50 Hz, as the executor does
@@ -88,13 +89,34 @@ class Robot(ABC):
         self.last_sent = p
         return p
 
+    def send_fresh(
+        self, target: Target, fresh: Fresh, clock: Callable[[], float] = time.perf_counter
+    ) -> tuple[float, Target] | None:
+        """Stream a target as send_target does, if `fresh(now, target as clipped)` holds when
+        read right before the write (stream.py: not older than the stream allows, within the
+        arm's limits from the targets before it): (the moment it was handed to the arm, what
+        was sent), or None and nothing sent."""
+        self._ensure_streaming()
+        p = self.limits.clip(np.asarray(target.pos, dtype=float), self.last_sent)
+        q = np.asarray(target.quat, dtype=float)
+        q = q / np.linalg.norm(q)
+        what = Target(p, q, target.tendon)
+        now = clock()
+        if not fresh(now, what):
+            return None
+        wire = self._send_target(p, q)
+        self.last_sent = p
+        return (now if wire is None else wire), what
+
     def _ensure_streaming(self) -> None:  # noqa: B027 - most arms stream in any mode
         """Enter the mode that takes streamed targets, if the arm has one (before the clip,
         which measures the step from where streaming starts)."""
 
     @abstractmethod
-    def _send_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
-        """The implementation's send of a target that is already clipped and normalised."""
+    def _send_target(self, pos: np.ndarray, quat: np.ndarray) -> float | None:
+        """The implementation's send of a target that is already clipped and normalised; it
+        may return the moment (the stream's clock, s) the target reached the arm, where it
+        knows it better than the moment it was called."""
 
     def move_to(
         self, pos: np.ndarray, quat: np.ndarray, speed_m_s: float = 0.1, settle_m: float = 0.002, on_sent: OnSent | None = None
@@ -122,12 +144,23 @@ class Robot(ABC):
         ang = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1)))))
         dur = max(float(np.linalg.norm(p1 - p0)) / speed_m_s, ang / 0.5, 0.2)
         plan = PlanClock(APPROACH_PERIOD_S, dur)
+
+        def at(tau: float) -> Target:
+            s = smoothstep(tau / dur)
+            return Target(p0 + (p1 - p0) * s, slerp2(q0, q1, s))
+
+        stream = TargetStream(plan, at, limits=StreamLimits(min_dt=0.75 * APPROACH_PERIOD_S))
+
+        def send(target: Target, fresh: Fresh) -> tuple[float, Target] | None:
+            out = self.send_fresh(target, fresh)
+            if out is not None and on_sent is not None:
+                on_sent(out[0] * 1e6, out[1].pos, out[1].quat)
+            return out
+
         # paced like the run's stream (real-time priority where permitted, a short switch
-        # interval): a target computed is a target sent, not one held up by other threads
+        # interval), and like it sampled, stamped and sent in one step (stream.py)
         for _ in RateLoop(1.0 / APPROACH_PERIOD_S, "approach").run():
-            s = smoothstep(plan.advance(time.perf_counter()) / dur)
-            q = slerp2(q0, q1, s)
-            self._send_and_tell(p0 + (p1 - p0) * s, q, on_sent)
+            stream.step(send)
             if plan.done:
                 break
         deadline = time.monotonic() + 2.0

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..geometry import matrix_to_quat
 from .base import Pose, Robot, RobotError, SafetyLimits
+from .dynamics import PANDA_TARGET_FILTER_S, filter_coeff
 
 
 def _panda_py():
@@ -90,8 +91,15 @@ class PandaRobot(Robot):
 
     def start_impedance(self, k_trans: float = 1000.0, k_rot: float = 35.0) -> None:
         pp = _panda_py()
+        # the 50 Hz targets through panda-py's target filter (an exponential average at its
+        # 1 kHz, one streaming period's time constant): as steps, every target was a step in
+        # the spring's force and 20-45 rad/s^2 on the wrist (robot/dynamics.py); preflight
+        # simulates the same law
         self.ctrl = pp.controllers.CartesianImpedance(
-            impedance=np.diag([k_trans] * 3 + [k_rot] * 3), damping_ratio=1.0, nullspace_stiffness=0.5
+            impedance=np.diag([k_trans] * 3 + [k_rot] * 3),
+            damping_ratio=1.0,
+            nullspace_stiffness=0.5,
+            filter_coeff=filter_coeff(PANDA_TARGET_FILTER_S),
         )
         try:
             self.panda.start_controller(self.ctrl)

@@ -4,7 +4,7 @@ Franka Panda and FR3 share one kinematic chain (Franka's "Robot and interface
 specifications": the modified Denavit-Hartenberg parameters below, Craig's convention,
 T = RotX(alpha) TransX(a) RotZ(theta) TransZ(d) per joint, then the flange 0.107 m along z).
 Their joint limits differ; both are from the same page (Panda: "Limits for Panda"; FR3:
-"Limits for Franka Research 3"). The tool centre point is the flange moved by the task's
+"Limits for Franka Research 3"): position, velocity, acceleration, jerk and torque. The tool centre point is the flange moved by the task's
 `tcp_m` (F_T_EE with no rotation: the soft arm carries no Franka Hand).
 
 Inverse kinematics follows a path the way the arm's Cartesian impedance controller does:
@@ -43,6 +43,9 @@ class ArmModel:
     q_max: np.ndarray
     dq_max: np.ndarray  # rad/s
     reach_m: float  # from the shoulder (joint 2's axis), as the data sheet gives it
+    ddq_max: np.ndarray = field(default_factory=lambda: np.full(7, 10.0))  # rad/s^2
+    dddq_max: np.ndarray = field(default_factory=lambda: np.full(7, 5000.0))  # rad/s^3
+    tau_max: np.ndarray = field(default_factory=lambda: np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]))  # Nm
     joint_names: tuple[str, ...] = field(default=tuple(f"joint {i}" for i in range(1, 8)))
 
 
@@ -52,6 +55,8 @@ PANDA = ArmModel(
     q_max=np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]),
     dq_max=np.array([2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100]),
     reach_m=0.855,
+    ddq_max=np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]),
+    dddq_max=np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0]),
 )
 FR3 = ArmModel(
     "Franka Research 3",
@@ -59,6 +64,8 @@ FR3 = ArmModel(
     q_max=np.array([2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159]),
     dq_max=np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26]),
     reach_m=0.855,
+    ddq_max=np.full(7, 10.0),
+    dddq_max=np.full(7, 5000.0),
 )
 ARMS = {"panda": PANDA, "fr3": FR3}
 
