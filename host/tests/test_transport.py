@@ -580,3 +580,49 @@ def test_the_linear_part_alone_is_the_rigid_map_without_the_gp():
     np.testing.assert_allclose(alone.demo_pos, full.linear(demo.pos), atol=1e-12)
     assert np.abs(alone.demo_pos - full.demo_pos).max() > 1e-3  # the GP's part, missing
     np.testing.assert_allclose(alone.demo_sigma, full.demo_sigma)
+
+
+# ---- preflight on the platform's own recorded trials ------------------------------------
+
+# walls_red's targets 1-3: the walls turned 42, 90 and 88 deg between their two tags. With a
+# translation alone the map folds there (at 90 deg the least-norm map through two points is
+# singular, det J = cos 90), its Jacobian orientations drive joint 5 into its wall and joint
+# 3 past its velocity limit: refused, and saying so (README, preflight)
+TURNED_WALLS = {("walls_red", "target_1"), ("walls_red", "target_2"), ("walls_red", "target_3")}
+
+
+def _seed_trials(seed_dir):
+    for task in SEED_TASKS:
+        kp = os.path.join(seed_dir, task, "keypoints.json")
+        demo = load_demo(os.path.join(seed_dir, task, "demo.npz"), load_keypoints(kp, source=True), rate=20.0)
+        with open(kp) as f:
+            for trial in json.load(f)["targets"]:
+                yield task, trial["trial"], demo, load_keypoints(kp, trial=trial["trial"])
+
+
+def test_every_recorded_trial_the_translation_can_carry_passes_preflight(seed_dir):
+    """The authors' settings (`hybridctl transport --linear translation --rate 20`): what
+    the platform executed is not refused, but for the turned walls, each by its joints."""
+    passed, refused = 0, {}
+    for task, trial, demo, tg in _seed_trials(seed_dir):
+        rep = preflight.check(transport(demo, tg, Options(linear="translation")))
+        if rep.ok:
+            passed += 1
+        else:
+            refused[(task, trial)] = {f.check for f in rep.failures}
+    assert set(refused) == TURNED_WALLS, refused
+    assert all(checks & {"joint_acceleration", "joint_velocity", "joint_limits"} for checks in refused.values())
+    assert passed == 52
+
+
+def test_the_recorded_stacking_sunk_into_its_table_or_run_four_times_as_fast_is_refused(seed_dir):
+    kp = os.path.join(seed_dir, "stack_two", "keypoints.json")
+    demo = load_demo(os.path.join(seed_dir, "stack_two", "demo.npz"), load_keypoints(kp, source=True), rate=20.0)
+    tg = load_keypoints(kp, trial="target_0")
+    sunk = [Keypoint(k.tag_id, k.position - [0.0, 0.0, 0.15], k.orientation_xyzw) for k in tg]
+    f = _by_check(preflight.check(transport(demo, sunk, Options(linear="translation"))))["table"]
+    assert not f.ok and "below it" in f.message and "inside the table" in f.message, f.message
+    fast = preflight.check(transport(demo, tg, Options(linear="translation", speed=4.0)), speed=4.0)
+    assert "joint_velocity" in {f.check for f in fast.failures}, fast.summary()
+    s = fast.suggested_speed()
+    assert s is not None and s < 4.0
