@@ -112,6 +112,14 @@ class SimServo:
     def has(self, name):
         return name in self.table
 
+    def write(self, name, value):
+        """Write one item by its control-table name as a WRITE instruction does (checked):
+        the error number, 0 ok (for hosts that drive a simulated servo without a bus)."""
+        it = self.table[name]
+        buf = bytearray(it[2])
+        p2.put(buf, 0, int(value), it[2])
+        return self.write_bytes(it[1], bytes(buf))
+
     def write_bytes(self, addr, data):
         """A WRITE: returns the error number (0 ok). Checks every item the write covers."""
         n = len(data)

@@ -151,13 +151,12 @@ def _run_one(rig: SimRig, task: Task, tr, d, scene, index: int, out_dir: str, pl
     ok = bool(errs) and max(errs) <= task.sim_tolerance_m * 1000 and r.aborted is None
     outcome = ""
     if isinstance(rig, PhysicsRig):  # the physics rig: what happened to the objects decides
-        o = rig.outcome()
-        outcome = (
-            f"{'success' if o.ok else 'failure'} (score {o.score:g}): {o.reason}; the physics kept {rig.pace():.0%} of real time"
-        )
+        v = r.verdict if r.verdict is not None else rig.judge_now()  # judged as the run's recording closed
+        assert v is not None
+        outcome = f"{'success' if v['ok'] else 'failure'} (score {v['score']:g}): {v['reason']}; the physics kept {rig.pace():.0%} of real time"
         # the objects decide; the tool's distance from the contacts the re-targeting assumes
         # (today's figure, printed beside) restates the method and is not asked for
-        ok = o.ok and r.aborted is None
+        ok = bool(v["ok"]) and r.aborted is None
     notable = [e for e in r.events if not e.startswith("MODE(")]
     if plots:
         plot_transport(

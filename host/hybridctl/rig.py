@@ -48,6 +48,17 @@ class Rig:
         """Who teaches: None on hardware (a person at the arm); the simulated rig's virtual one."""
         return None
 
+    def ground_truth(self) -> list[tuple[str, np.ndarray, np.ndarray, float]] | None:
+        """Where a simulated world has its objects now: (name, position, quaternion x y z w,
+        perf-counter microseconds of that state) for each; None on a rig that has no world
+        to ask (a real one, the kinematic simulation)."""
+        return None
+
+    def judge_now(self) -> dict[str, Any] | None:
+        """A simulated world's judge of the task on the world as it is (ok, score, reason);
+        None where there is none."""
+        return None
+
     @property
     def detect_config(self) -> DetectConfig:
         return DetectConfig.of(self.task)

@@ -55,6 +55,7 @@ class RunResult:
     t_exec: np.ndarray | None = None  # (N,) the plan time of each streamed step (s)
     stalls: list[tuple[float, float]] = field(default_factory=list)  # (plan time s, gap s)
     aborted: str | None = None
+    verdict: dict | None = None  # a simulated world's judge, where the rig has one
 
 
 class RunRefused(SessionError):
@@ -416,6 +417,10 @@ class Executor:
                 f"{ts.cuts} cut short by the limits, {ts.late} taken by the arm late"
             )
         if self.rec is not None:
+            verdict = self.rig.judge_now()  # a simulated world's judge, on what the run did
+            if verdict is not None:
+                self.rec.event(self.clock.ns(time.perf_counter() * 1e6), source="sim", event="outcome", **verdict)
+                self.result.verdict = verdict
             report = {
                 "loop": result.loop.line(),
                 "tracking_mm": json.dumps(result.tracking_mm),

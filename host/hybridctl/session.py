@@ -63,6 +63,17 @@ def _background_priority(nice: int = 10) -> None:
         pass
 
 
+GROUND_TRUTH = "/sim/objects/"
+
+
+def record_ground_truth(rec: Recorder, clock: Clock, rig: Rig) -> None:
+    """A simulated world's objects where it has them (its ground truth, not a sensor's view),
+    under /sim/objects/<name>, each at the time of the state it describes."""
+    truth = rig.ground_truth()
+    for name, pos, quat, t_us in truth or ():
+        rec.pose(clock.ns(t_us), pos, quat, topic=GROUND_TRUTH + name)
+
+
 class CameraStreamer:
     """Tag detection in its own thread at the camera's rate; each detection is recorded at
     its frame's time, in the base frame with the arm pose at that time (never re-timed).
@@ -118,6 +129,7 @@ class CameraStreamer:
                     found = [(k.tag_id, k.position, k.orientation_xyzw) for k in kps]
                 for tag_id, position, quat in found:
                     self.rec.keypoint(self.clock.ns(t_us), tag_id, position, quat)
+                record_ground_truth(self.rec, self.clock, self.rig)
                 live = getattr(self.rec, "live", None)
                 if live is not None:  # drawn and sent by the live view's own thread, at its rate
                     live.offer_frame(self.clock.ns(t_us), frame, pose, found, cam.intr, self.rig.ee_T_cam)

@@ -92,6 +92,20 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
     assert row.outcome.startswith(("success", "failure")) and "object" in row.outcome, row.outcome
     assert ok == row.ok and (row.ok is False or row.outcome.startswith("success"))
     assert json.loads((tmp_path / "dynamic_grasp-results.json").read_text())[0]["outcome"] == row.outcome
+    # the run's recording carries the simulated world's ground truth, marked as such, to its
+    # end, and the judge's outcome: what happened can be checked from the recording alone
+    from hybridctl.recording import read_recording
+
+    rec = read_recording(str(tmp_path / "dynamic_grasp-run1.mcap"))
+    truth = [t for t in rec.series if t.startswith("/sim/objects/")]
+    assert truth, sorted(rec.series)
+    end = rec.topic("/tool/pose").t_ns[-1]
+    for t in truth:
+        st = rec.topic(t).t_ns
+        assert st[-1] >= end - 300_000_000 and len(st) > 20, (t, len(st))  # at the camera's rate, to the end
+    assert "ground_truth" in rec.metadata, sorted(rec.metadata)
+    outcomes = [e for _t, e in rec.events if e.get("event") == "outcome" and e.get("source") == "sim"]
+    assert len(outcomes) == 1 and outcomes[0]["ok"] == row.ok and outcomes[0]["reason"] in row.outcome, outcomes
 
     fast = clients[0]
     assert fast.info.get("name") == "hybridctl"

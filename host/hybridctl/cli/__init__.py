@@ -10,7 +10,7 @@ import click
 
 from .. import __version__
 from .board import emulate, flash_cmd, servo_group, sim_group
-from .evaluate import eval_cmd
+from .evaluate import eval_cmd, replay_cmd
 from .perception import calibrate_cmd, camera_group, detect_cmd
 from .recording import export_cmd, plot_cmd
 from .rig import demo_cmd, run_cmd, teach_cmd
@@ -34,6 +34,7 @@ for _command in (
     run_cmd,
     demo_cmd,
     eval_cmd,
+    replay_cmd,
     detect_cmd,
     calibrate_cmd,
     camera_group,

@@ -112,3 +112,58 @@ def eval_cmd(protocols, trials, variants, scenes_file, seed, data_dir, out, work
     if plots_dir:
         for path in ev.plots(recs, plots_dir):
             click.echo(f"written: {path}")
+
+
+@click.command("replay")
+@click.option(
+    "--data",
+    "data_dir",
+    required=True,
+    type=click.Path(file_okay=False, exists=True),
+    help="the platform's recordings: a folder of <task>/demo.npz and keypoints.json (../shared/data/seed_experiments)",
+)
+@click.option("--task", "tasks", multiple=True, help="push_red, stack_two, dynamic_grasp, heat_map_skill (repeat; default: all)")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    help="write each replay's recording (MCAP, with the world's ground truth) here",
+)
+@click.option("--json", "as_json", is_flag=True, help="print the reports as JSON lines")
+@errors_as_click(_eval_types)
+def replay_cmd(data_dir, tasks, out_dir, as_json):
+    """Replay the platform's own demonstrations, untransported, on the physics rig.
+
+    Each recording is played open loop in its own scene (the objects where the platform's
+    camera saw them): the recorded tool point 28 cm along the flange, the servos' recorded
+    ticks as their goals in current-based position mode. The report says per recording what
+    the objects did (lifted, carried, placed, pulled) and whether it did what it did on the
+    real arm: the physics model's fidelity test (sim/replay.py)."""
+    import json
+
+    from ..sim import replay as R
+
+    names = list(tasks) or [t for t in R.SCENES if os.path.isdir(os.path.join(data_dir, t))]
+    unknown = [t for t in names if t not in R.SCENES]
+    if unknown:
+        raise click.UsageError(f"no replay scene for {', '.join(unknown)}; known: {', '.join(R.SCENES)}")
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+    done = 0
+    for t in names:
+        if out_dir:
+            rep = R.write_recording(data_dir, t, os.path.join(out_dir, f"{t}-replay.mcap"))
+        else:
+            rep = R.replay(data_dir, t)
+        done += int(rep.ok)
+        if as_json:
+            click.echo(
+                json.dumps(
+                    {"task": t, "ok": rep.ok, "verdict": rep.verdict, "objects": {k: vars(v) for k, v in rep.objects.items()}}
+                )
+            )
+        else:
+            click.echo(rep.summary())
+    click.echo(f"{done} of {len(names)} replays did what the platform did", err=True)
+    sys.exit(0 if done == len(names) else 1)

@@ -122,6 +122,10 @@ LINER_G_PA = LINER_E_PA / (2 * (1 + 0.46))
 LINER_OD_M = 0.002
 LINER_ID_M = 0.001
 VISCOUS_S = 0.01  # Kelvin-Voigt: damping = stiffness x this
+# clear SLA resin, the guides' material (platform.md): Formlabs Clear, post-cured, tensile
+# modulus 2.8 GPa (its technical data sheet); Poisson's ratio about 0.35 for such polymers
+RESIN_E_PA = 2.8e9
+RESIN_POISSON = 0.35
 CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, critically damped
 # kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
 # (1e-9) is too small for the solver at 1 ms; 1e-8 changes no static shape
@@ -148,6 +152,55 @@ class SoftArmSpec:
     liners: int = 2
     liner_od_m: float = LINER_OD_M
     liner_id_m: float = LINER_ID_M
+    # The routing of the two cables: "side" both on the arm's +x side, channel_angle_deg
+    # either side of it (the model before the paper's description); "paper" as
+    # platform.md has it: the bending cable along one side (+x), the twisting cable entering
+    # at twist_base_deg, crossing to the opposite side (+180 deg) round the axis over
+    # twist_span of the length, centred at twist_cross of it (a quarter in the paper's
+    # drawing), turning the hand twist_hand (+1 or -1)
+    routing: str = "side"
+    ventral_deg: float = 0.0  # "paper": the bending cable's side, from the flange's +x
+    twist_base_deg: float = 90.0
+    twist_cross: float = 0.25
+    twist_span: float = 0.1
+    twist_hand: int = 1
+    # rigid guides left in the rubber (platform.md: resin parts cast in, number and size
+    # not given): one in each of the first `guides` segments from the tip, guide_fill of
+    # the segment's length; the rubber bends only over the rest
+    guides: int = 0
+    guide_fill: float = 0.0
+    # the rubber starts this far along the flange's axis (the servos' case between)
+    case_m: float = 0.0
+    # a continuous resin core along the axis holding the channels (the guides as one part):
+    # its diameter at the base and at the tip, linear between (0: none), of clear SLA resin
+    spine_d_m: float = 0.0
+    spine_tip_d_m: float | None = None  # None: as at the base
+
+    def channel_angle(self, k: int, s: float) -> float:
+        """Cable k's channel (1 or 2) at arc length s: its angle round the axis (rad) from +x."""
+        if self.routing == "side":
+            return math.radians(self.channel_angle_deg) * (1 if k == 1 else -1)
+        v = math.radians(self.ventral_deg)
+        if k == 1:
+            return v
+        u = (s / self.length_m - (self.twist_cross - self.twist_span / 2)) / max(self.twist_span, 1e-6)
+        u = min(max(u, 0.0), 1.0)
+        return v + math.radians(self.twist_base_deg) + self.twist_hand * math.pi * u
+
+    def bend_factor(self, i: int) -> float:
+        """How much stiffer segment i bends than its rubber alone: a rigid guide of guide_fill of
+        its length leaves the rest to bend."""
+        if i >= self.segments - self.guides:
+            return 1.0 / max(1.0 - self.guide_fill, 0.05)
+        return 1.0
+
+    def spine_d(self, s: float) -> float:
+        tip = self.spine_d_m if self.spine_tip_d_m is None else self.spine_tip_d_m
+        return self.spine_d_m + (tip - self.spine_d_m) * s / self.length_m
+
+    def spine_ei(self, s: float) -> float:
+        """The resin core's bending stiffness at arc length s (N m^2): E pi d^4 / 64."""
+        return RESIN_E_PA * math.pi * self.spine_d(s) ** 4 / 64
 
     def liner_ei(self) -> float:
         """The liners' bending stiffness (N m^2): E pi (D^4 - d^4) / 64 each."""
@@ -173,13 +226,15 @@ class SoftArmSpec:
         ra, rb = self.radius(i * seg), self.radius((i + 1) * seg)
         rm = (ra + rb) / 2
         mass = self.density * math.pi * seg * (ra * ra + ra * rb + rb * rb) / 3
-        k_bend = (self.e_pa * (math.pi * rm**4 / 4) + self.liner_ei()) / seg
+        mid = (i + 0.5) * seg
+        k_bend = (self.e_pa * (math.pi * rm**4 / 4) + self.liner_ei() + self.spine_ei(mid)) / seg * self.bend_factor(i)
         return rm, mass, k_bend
 
     def k_twist(self, i: int) -> float:
         """Segment i's twisting stiffness (N m/rad): the rubber's G J and the liners'."""
         rm = self.segment(i)[0]
-        return (self.e_pa / (2 * (1 + POISSON)) * (math.pi * rm**4 / 2) + self.liner_gj()) / self.seg_len
+        spine_gj = RESIN_E_PA / (2 * (1 + RESIN_POISSON)) * math.pi * self.spine_d((i + 0.5) * self.seg_len) ** 4 / 32
+        return (self.e_pa / (2 * (1 + POISSON)) * (math.pi * rm**4 / 2) + self.liner_gj() + spine_gj) / self.seg_len
 
     def mass(self) -> float:
         return sum(self.segment(i)[1] for i in range(self.segments))
@@ -199,16 +254,29 @@ class CylinderSpec:
     friction: float = 0.6
     z: float | None = None  # the bottom's height (default: on the table)
     lying: bool = False
+    # the share of the mass in a disc at the bottom, `ballast_m` deep: the platform's
+    # objects are hollow cylinders filled with screws to their mass (platform.md), so it sits
+    # low; 0 is a uniform solid
+    ballast: float = 0.0
+    ballast_m: float = 0.02
 
     def xml(self, table_z: float) -> str:
         up = self.diameter_m / 2 if self.lying else self.height_m / 2
         z = (table_z if self.z is None else self.z) + up
         turn = ' euler="90 0 0"' if self.lying else ""
-        return (
-            f'<body name="{self.name}" pos="{self.x} {self.y} {z}"{turn}><freejoint/>'
-            f'<geom type="cylinder" size="{self.diameter_m / 2} {self.height_m / 2}" mass="{self.mass_kg}" '
-            f'friction="{self.friction} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.8 0.1 0.1 1"/></body>'
+        r, h = self.diameter_m / 2, self.height_m / 2
+        shell = self.mass_kg * (1.0 - self.ballast)
+        geoms = (
+            f'<geom type="cylinder" size="{r} {h}" mass="{max(shell, 1e-4)}" '
+            f'friction="{self.friction} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.8 0.1 0.1 1"/>'
         )
+        if self.ballast > 0:
+            # the screws inside, at the bottom (no contact of their own: inside the shell)
+            geoms += (
+                f'<geom type="cylinder" size="{r * 0.9} {self.ballast_m / 2}" pos="0 0 {-h + self.ballast_m / 2}" '
+                f'mass="{self.mass_kg * self.ballast}" contype="0" conaffinity="0" rgba="0.5 0.5 0.5 1"/>'
+            )
+        return f'<body name="{self.name}" pos="{self.x} {self.y} {z}"{turn}><freejoint/>{geoms}</body>'
 
 
 @dataclass
@@ -315,17 +383,14 @@ def mjcf(spec: WorldSpec) -> str:
     quarter faster a step here with the same results (tools/bench_physics.py)."""
     arm = spec.arm
     seg = arm.seg_len
-    ang = math.radians(arm.channel_angle_deg)
-    sy0 = math.sin(ang)
     body = ""
     close = ""
     for i in range(arm.segments):
         rm, mass, kb = arm.segment(i)
         kt = arm.k_twist(i)
         off = arm.channel_offset * rm
-        cx, sy = off * math.cos(ang), off
         eps = min(off, seg / 2)  # the channel's guides: this far from each end of the segment
-        pos = "0 0 0" if i == 0 else f"0 0 {seg:.6f}"
+        pos = f"0 0 {arm.case_m:.6f}" if i == 0 else f"0 0 {seg:.6f}"
         body += (
             f'<body name="seg{i}" pos="{pos}">'
             f'<joint name="bx{i}" type="hinge" axis="1 0 0" armature="{ARMATURE}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
@@ -334,13 +399,15 @@ def mjcf(spec: WorldSpec) -> str:
             f'<geom name="g{i}" type="capsule" fromto="0 0 0 0 0 {seg:.6f}" size="{rm:.6f}" mass="{mass:.6g}" '
             f'friction="{RUBBER_FRICTION} 0.005 0.0001" contype="2" conaffinity="3" rgba="0.95 0.55 0.45 1"/>'
             + "".join(
-                f'<site name="s{k}{end}_{i}" pos="{cx:.6f} {sy * sa:.6f} {z:.6f}" size="0.001"/>'
-                for k, sa in ((1, sy0), (2, -sy0))
+                f'<site name="s{k}{end}_{i}" pos="{off * math.cos(a):.6f} {off * math.sin(a):.6f} {z:.6f}" size="0.001"/>'
+                for k in (1, 2)
                 for end, z in (("a", eps), ("b", seg - eps))
+                for a in (arm.channel_angle(k, i * seg + z),)
             )
         )
         close += "</body>"
     r0 = arm.radius(0.0) * arm.channel_offset
+    a1, a2 = arm.channel_angle(1, 0.0), arm.channel_angle(2, 0.0)
     objs = "".join(o.xml(spec.table_z) for o in spec.objects)
     tendons = ""
     for k in (1, 2):
@@ -358,8 +425,8 @@ def mjcf(spec: WorldSpec) -> str:
       <inertial pos="0 0 0" mass="{IMPEDANCE_MASS_KG}" diaginertia="{IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2} {IMPEDANCE_INERTIA_KG_M2}"/>
       <geom type="cylinder" size="0.03 0.005" pos="0 0 -0.006" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
       <site name="flange_origin" pos="0 0 0" size="0.001"/>
-      <site name="f1" pos="{r0 * math.cos(ang):.6f} {r0 * sy0:.6f} -0.002" size="0.001"/>
-      <site name="f2" pos="{r0 * math.cos(ang):.6f} {-r0 * sy0:.6f} -0.002" size="0.001"/>
+      <site name="f1" pos="{r0 * math.cos(a1):.6f} {r0 * math.sin(a1):.6f} {arm.case_m - 0.002:.6f}" size="0.001"/>
+      <site name="f2" pos="{r0 * math.cos(a2):.6f} {r0 * math.sin(a2):.6f} {arm.case_m - 0.002:.6f}" size="0.001"/>
       {body}{close}
     </body>
     <body name="target" mocap="true" pos="0.5 0 0.6"><site name="target" size="0.001"/></body>
@@ -485,6 +552,11 @@ class PhysicsWorld:
         self._target_pos[:] = pos
         self._target_quat[:] = (w, x, y, z)
 
+    def target(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the impedance pulls the flange now: position, quaternion (x, y, z, w)."""
+        w, x, y, z = (float(v) for v in self._target_quat)
+        return np.array(self._target_pos), np.array([x, y, z, w])
+
     def set_pull(self, pulled_m) -> None:
         """How far each servo has pulled its tendon in from the rest length (m); negative
         values give slack."""
@@ -497,7 +569,33 @@ class PhysicsWorld:
         """n physics steps of 1 ms (TIMESTEP_S), the impedance in them at the Panda's
         control rate: MuJoCo takes them in one call, without the interpreter."""
         if n > 0:
+            if self.channel_mu > 0:
+                self.channel_friction()
             self.mj.mj_step(self.model, self.data, nstep=n)
+
+    channel_mu = 0.0  # the cables' friction in their channels (set_channel_mu)
+
+    def set_channel_mu(self, mu: float) -> None:
+        """The cables' friction coefficient in their channels (0: they slide freely, as
+        MuJoCo's tendons do)."""
+        self.channel_mu = float(mu)
+        arm = self.spec.arm
+        self._bend_dofs = np.array(
+            [self.model.joint(f"{a}{i}").dofadr[0] for i in range(arm.segments) for a in ("bx", "by")], dtype=int
+        )
+        self._bend_qpos = np.array(
+            [self.model.joint(f"{a}{i}").qposadr[0] for i in range(arm.segments) for a in ("bx", "by")], dtype=int
+        )
+        self._lever = np.repeat([arm.channel_offset * arm.segment(i)[0] for i in range(arm.segments)], 2)
+
+    def channel_friction(self) -> None:
+        """A cable pulled round a bend of angle phi in its channel holds T (e^(mu phi) - 1) of
+        friction before it slides (the capstan equation), and the bend cannot change unless it
+        slides: each hinge gets that force on its cable's lever as dry friction, from the
+        cables' tensions now (held for the steps of this call)."""
+        T = float(self.tension().sum())
+        phi = np.abs(self.data.qpos[self._bend_qpos])
+        self.model.dof_frictionloss[self._bend_dofs] = T * np.expm1(self.channel_mu * phi) * self._lever
 
     def run(self, seconds: float) -> None:
         self.step(int(round(seconds / self.model.opt.timestep)))

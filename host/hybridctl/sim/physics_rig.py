@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -175,6 +176,12 @@ class PhysicsRig(SimRig):
         self.robot.flange = (np.array(w.data.xpos[w.flange]), np.array([q[1], q[2], q[3], q[0]]), t_wall_s * 1e6)
         for tid, name in self.names.items():
             self.seen.now[tid] = np.array(w.xy_yaw(name))
+        truth = []
+        for o in w.spec.objects:
+            b = w.model.body(o.name).id
+            qo = w.data.xquat[b]
+            truth.append((o.name, np.array(w.data.xpos[b]), np.array([qo[1], qo[2], qo[3], qo[0]]), t_wall_s * 1e6))
+        self._truth = truth
         if t_s - self._t_watch >= WATCH_EVERY_S:
             self._t_watch = t_s
             self.watch.see(w, t_s)
@@ -207,6 +214,22 @@ class PhysicsRig(SimRig):
         more first, with the physics thread held)."""
         with self.bus.lock:
             return judges.judge(self.task, self.world, self.watch)
+
+    def ground_truth(self) -> list[tuple[str, np.ndarray, np.ndarray, float]] | None:
+        return getattr(self, "_truth", None)
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        meta = super().metadata()
+        meta["ground_truth"] = {
+            "topics": "/sim/objects/<name> (geometry_msgs/PoseStamped, each object's body pose in panda_link0)",
+            "source": "the simulated world (MuJoCo, sim/physics.py): where it has the objects, not what a sensor saw",
+            "events": "/events: the physics judge's outcome at the end of a run (source sim)",
+        }
+        return meta
+
+    def judge_now(self) -> dict[str, Any] | None:
+        o = self.outcome()
+        return {"ok": o.ok, "score": o.score, "reason": o.reason}
 
     def live_scene(self) -> Callable[[], list]:
         """The soft arm and the objects for the live view's 3-D scene (live.py)."""

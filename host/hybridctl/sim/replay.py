@@ -1,0 +1,460 @@
+"""The platform's own demonstrations replayed, untransported, on the physics: the fidelity
+test of the physics model (issue 34). A recording made on the real arm grasped what it
+grasped; replayed open loop in a faithful model, with the objects where the platform's camera
+saw them, it must do the same.
+
+What a replay takes from the recording (../shared/data/seed_experiments/<task>/demo.npz) and
+what it assumes (platform.md where it says, else stated here):
+- the recorded pose is the tool point, 28 cm along the flange's axis (platform.md: the TCP
+  libfranka reports); the flange is commanded there, under the Cartesian impedance
+  (sim/physics.py), at the recording's 20 Hz (the data's README: the rate is not stored;
+  20 Hz is the one that keeps its steps within the Panda's speed);
+- the servos are in current-based position mode (mode 5) with a current limit of 100 raw
+  units (platform.md: the authors' code), so a current-sensing model: the MX-64(2.0)
+  (3.36 mA a unit, 6.0 N m at 4.1 A: the e-manual; firmware/dxl/models.py), whose goal
+  position is the recorded ticks (they count down as the cable is pulled) and whose pulley
+  of `pulley_radius_m` winds the cable;
+- the objects stand where the source keypoints are (tags on their tops, platform.md), on a
+  table at the height the scene gives (a tag on the table, or an object of known height),
+  with the geometry of SCENES below.
+A replay reports what each object did (lifted: how high, how tilted; carried; where it
+ended; pulled) and the task's verdict, and can write a recording of it with the simulated
+world's ground truth (/sim/objects/<name>, /events).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from boardsim import servos as servosim
+
+from .coupling import PhysicsBus
+from .physics import CylinderSpec, MarkerSpec, PhysicsWorld, SoftArmSpec, WorldSpec
+
+TCP_M = 0.28  # the tool point along the flange's axis (platform.md)
+RATE_HZ = 20.0  # the recordings' rate (their README: 20 Hz keeps their steps within the Panda's speed)
+MX64 = 311  # firmware/dxl/models.py: MX-64(2.0)
+CURRENT_LIMIT = 100  # raw units: the authors' code (platform.md)
+TICKS_PER_REV = 4096
+LIFTED_M = 0.01  # a bottom this far above the table is off it
+UPRIGHT_DEG = 20.0
+STEP_S = 0.001
+RECORD_STEPS = 20  # a recording's ground truth every 20 ms: the camera's 50 Hz
+
+
+@dataclass
+class ObjectSpec:
+    """One object of a seed scene: which tag it carries (on its top), and its geometry."""
+
+    tag: int
+    name: str
+    kind: str  # "cylinder" (standing, tag on top), "marker" (flat, tag on it)
+    diameter_m: float = 0.07
+    mass_kg: float = 0.15
+    ballast: float = 0.0  # the share of its mass in its bottom (screws, platform.md)
+    friction: float = 0.6
+
+
+@dataclass
+class Scene:
+    """A seed task's objects and how its replay is judged."""
+
+    task: str
+    objects: list[ObjectSpec]
+    table_z: float | None  # None: from the object of known height (`height_of`)
+    judge: str  # "stacked" (a on b), "pulled" (a to marker b), "placed" (a to marker b), "grasped" (a)
+    roles: tuple[str, ...]
+    height_of: dict[str, float] = field(default_factory=dict)  # objects whose height is known
+
+
+# The seed scenes (platform.md's objects; what it does not give, stated):
+# - the red cylinder is 7.0 cm across and 150 g of screws (pull, dynamic grasp), its height from
+#   push_red, where the goal's tag lies on the table: its top tag 64 mm above it;
+# - stack_two's cups: the picked (larger) one and the bottom one (150 g, weighted); their
+#   diameters and the larger one's mass are not given, nor the table (both tags are on cups):
+#   SCENE_UNKNOWNS, identified with the arm;
+# - heat_map_skill: the object picked on the left (tag 14) and placed at the goal on the right
+#   (tag 0, on the table), taken as the 7 cm, 150 g cylinder of the heat map's middle.
+RED_HEIGHT_M = 0.064  # push_red: its tag 64.4 mm over the goal tag on the table
+SCENES = {
+    "push_red": Scene(
+        "push_red",
+        [ObjectSpec(0, "goal", "marker", 0.06), ObjectSpec(14, "red", "cylinder", 0.07, 0.15, 0.85)],
+        None,
+        "pulled",
+        ("red", "goal"),
+        {"goal": 0.0},
+    ),
+    "dynamic_grasp": Scene(
+        "dynamic_grasp", [ObjectSpec(14, "red", "cylinder", 0.07, 0.15, 0.85)], None, "grasped", ("red",), {"red": RED_HEIGHT_M}
+    ),
+    "heat_map_skill": Scene(
+        "heat_map_skill",
+        [ObjectSpec(0, "goal", "marker", 0.06), ObjectSpec(14, "red", "cylinder", 0.07, 0.15, 0.85)],
+        None,
+        "placed",
+        ("red", "goal"),
+        {"goal": 0.0},
+    ),
+    "stack_two": Scene(
+        "stack_two",
+        [ObjectSpec(14, "large", "cylinder", 0.085, 0.05, 0.0), ObjectSpec(13, "small", "cylinder", 0.07, 0.15, 0.85)],
+        -0.05,
+        "stacked",
+        ("large", "small"),
+    ),
+}
+# stack_two's unknown geometry, with the bounds an identification keeps to
+SCENE_UNKNOWNS = {
+    "stack_two.table_z": (-0.08, -0.02),  # m: the cups' tops are at 0.028 and 0.040
+    "stack_two.large_d": (0.07, 0.10),
+    "stack_two.small_d": (0.05, 0.08),
+    "stack_two.large_kg": (0.02, 0.10),
+}
+
+
+@dataclass
+class Params:
+    """What a replay needs beyond the recording: the arm, the cables' friction in their
+    channels, the servos' pulley, and stack_two's unknown geometry."""
+
+    arm: SoftArmSpec = field(default_factory=SoftArmSpec)
+    channel_mu: float = 0.0
+    pulley_radius_m: float = 0.01
+    rubber_friction: float = 1.0
+    scene: dict[str, float] = field(default_factory=dict)  # SCENE_UNKNOWNS' keys
+
+
+@dataclass
+class ObjectReport:
+    name: str
+    lifted_m: float  # the highest its bottom got off the table
+    tilt_at_lift_deg: float  # its tilt then
+    carried_m: float  # how far it went (horizontally) while off the table
+    moved_m: float  # from where it stood to where it ended, horizontally
+    end_tilt_deg: float
+    end_off_table_m: float
+    approach_m: float = math.nan  # while the recording winds its cables: how close the arm comes (mean of the closest)
+
+    def line(self) -> str:
+        what = (
+            f"lifted {self.lifted_m * 1000:.0f} mm (tilted {self.tilt_at_lift_deg:.0f} deg), carried {self.carried_m * 1000:.0f} mm"
+            if self.lifted_m > LIFTED_M
+            else "not lifted"
+        )
+        return (
+            f"{self.name}: {what}; moved {self.moved_m * 1000:.0f} mm, ends tilted {self.end_tilt_deg:.0f} deg"
+            + (f", {self.end_off_table_m * 1000:.0f} mm off the table" if self.end_off_table_m > LIFTED_M else "")
+            + (f"; the arm {self.approach_m * 1000:.0f} mm off it while winding" if math.isfinite(self.approach_m) else "")
+        )
+
+
+@dataclass
+class Report:
+    task: str
+    ok: bool
+    verdict: str
+    objects: dict[str, ObjectReport]
+    tension_n: np.ndarray  # (N, 2) the cables' tension at each recorded sample
+    current_raw: np.ndarray  # (N, 2) what the model's servos draw, in the register's units
+    recorded_current_raw: np.ndarray  # (N, 2)
+    sim_s: float
+    diverged: int
+    end_gap_m: float = math.nan  # the first role's object from the second at the end
+    start_gap_m: float = math.nan  # and at the start
+
+    def summary(self) -> str:
+        return f"{self.task}: {'OK' if self.ok else 'no'} ({self.verdict}); " + "; ".join(o.line() for o in self.objects.values())
+
+
+def load(seed_dir: str, task: str) -> tuple[dict[str, np.ndarray], dict]:
+    with np.load(os.path.join(seed_dir, task, "demo.npz"), allow_pickle=False) as z:
+        demo = {k: np.array(z[k]) for k in z.files}
+    with open(os.path.join(seed_dir, task, "keypoints.json")) as f:
+        kp = json.load(f)
+    return demo, kp
+
+
+def world_of(scene: Scene, keypoints: dict, params: Params) -> tuple[WorldSpec, float]:
+    """The physics world of a seed scene: the objects at their source keypoints, the table."""
+    src = {k["tag_id"]: np.array(k["position_m"], dtype=float) for k in keypoints["source_keypoints"]}
+    sp = params.scene
+    table = scene.table_z
+    if scene.task == "stack_two":
+        table = sp.get("stack_two.table_z", table)
+    if table is None:
+        o = next(o for o in scene.objects if o.name in scene.height_of)
+        table = float(src[o.tag][2]) - scene.height_of[o.name]
+    objs: list = []
+    for o in scene.objects:
+        p = src[o.tag]
+        if o.kind == "marker":
+            objs.append(MarkerSpec(o.name, float(p[0]), float(p[1]), o.diameter_m))
+            continue
+        d, m = o.diameter_m, o.mass_kg
+        if scene.task == "stack_two":
+            d = sp.get(f"stack_two.{o.name}_d", d)
+            m = sp.get("stack_two.large_kg", m) if o.name == "large" else m
+        h = float(p[2]) - table  # the tag on its top
+        objs.append(CylinderSpec(o.name, float(p[0]), float(p[1]), d, h, m, o.friction, ballast=o.ballast))
+    return WorldSpec(arm=params.arm, objects=objs, table_z=table), table
+
+
+def _flange(pos: np.ndarray, quat_wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The flange pose for a tool-point pose: TCP_M back along the flange's z axis."""
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]])
+    axis = r.as_matrix()[:, :, 2]
+    return pos - TCP_M * axis, r.as_quat()
+
+
+def _tilt(w: PhysicsWorld, name: str) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(w.body_up(name)[2])))))
+
+
+def replay(seed_dir: str, task: str, params: Params | None = None, record=None, max_s: float | None = None) -> Report:
+    """Replay one seed demonstration on the physics; `record(t_s, world, bus)` is called every
+    RECORD_S of it (to write a recording)."""
+    params = params or Params()
+    scene = SCENES[task]
+    demo, kp = load(seed_dir, task)
+    spec, table = world_of(scene, kp, params)
+    w = PhysicsWorld(spec)
+    if params.channel_mu > 0:
+        w.set_channel_mu(params.channel_mu)
+    if params.rubber_friction != 1.0:
+        for i in range(spec.arm.segments):
+            w.model.geom_friction[w.model.geom(f"g{i}").id, 0] = params.rubber_friction
+    fl, q = _flange(demo["position_m"], demo["orientation_wxyz"])
+    n = len(fl) if max_s is None else min(len(fl), int(max_s * RATE_HZ) + 1)
+    w.place(fl[0], q[0])
+    # the servos: MX-64s in current-based position mode, their goals the recorded ticks
+    bus = PhysicsBus(w, model=MX64, radius_m=params.pulley_radius_m, directions=(-1, -1))
+    servos = [bus.servos[i] for i in bus.order]
+    for s in servos:
+        for item, value in (
+            ("operating_mode", 5),
+            ("current_limit", CURRENT_LIMIT),
+            ("torque_enable", 1),
+            ("goal_current", CURRENT_LIMIT),
+            ("goal_position", servosim.CENTER),
+        ):
+            err = s.write(item, value)
+            if err:
+                raise RuntimeError(f"the simulated MX-64 refused {item} = {value} (error {err})")
+    w.run(1.0)  # the arm settles hanging from the first pose
+    ticks = demo["tendon_ticks"]
+    names = [o.name for o in spec.objects if isinstance(o, CylinderSpec)]
+    start = {k: w.body_pos(k).copy() for k in names}
+    places = {o.name: np.array([o.x, o.y]) for o in spec.objects}
+    lifted = dict.fromkeys(names, 0.0)
+    tilt_lift = dict.fromkeys(names, 0.0)
+    carried = dict.fromkeys(names, 0.0)
+    last_xy: dict[str, np.ndarray | None] = dict.fromkeys(names)
+    tension = np.zeros((n, 2))
+    current = np.zeros((n, 2))
+    seg_ids = [w.model.body(f"seg{i}").id for i in range(spec.arm.segments)]
+    seg_r = np.array([spec.arm.segment(i)[0] for i in range(spec.arm.segments)])
+    radius = {o.name: o.diameter_m / 2 for o in spec.objects if isinstance(o, CylinderSpec)}
+    winding = np.r_[False, np.abs(np.diff(ticks, axis=0)).max(axis=1) > 5]  # the cables being wound, by the recording
+    gaps: dict[str, list[float]] = {k: [] for k in names}
+    per = int(round(1.0 / RATE_HZ / STEP_S))
+    for k in range(n):
+        k1 = min(k + 1, n - 1)
+        for j in range(per):
+            u = j / per
+            w.set_target(fl[k] + (fl[k1] - fl[k]) * u, _nlerp(q[k], q[k1], u))
+            goal = ticks[k] + (ticks[k1] - ticks[k]) * u
+            for s, g in zip(servos, goal):
+                s.write("goal_position", int(round(servosim.CENTER + g)))
+            bus.step(STEP_S)
+            w.set_pull(bus.pulled_m())
+            w.step(1)
+            for pulley, t in zip(bus.loads, w.tension()):
+                pulley.tension_n = float(t)
+            if record is not None and (k * per + j) % RECORD_STEPS == 0:
+                record((k * per + j) * STEP_S, w, bus)
+        tension[k] = w.tension()
+        ma = bus.servos[bus.order[0]].model["current_ma_per_lsb"]
+        current[k] = [-math.copysign(s.current_a, s.tau_m) * 1000.0 / ma for s in servos]
+        if winding[k]:
+            segs = w.data.xpos[seg_ids]
+            for name in names:
+                c = w.body_pos(name)
+                d = np.hypot(segs[:, 0] - c[0], segs[:, 1] - c[1]) - radius[name] - seg_r
+                gaps[name].append(max(float(d.min()), 0.0))
+        for name in names:
+            p = w.body_pos(name)
+            h = _bottom(w, name) - table
+            if h > lifted[name]:
+                lifted[name], tilt_lift[name] = h, _tilt(w, name)
+            if h > LIFTED_M:
+                if last_xy[name] is not None:
+                    carried[name] += float(np.linalg.norm(p[:2] - last_xy[name]))
+                last_xy[name] = p[:2].copy()
+            else:
+                last_xy[name] = None
+        if w.diverged():  # MuJoCo reset the world: nothing after says anything
+            n = k + 1
+            tension, current = tension[:n], current[:n]
+            break
+    else:
+        w.run(1.0)  # after the last sample: what rests where
+    reports = {
+        name: ObjectReport(
+            name,
+            lifted[name],
+            tilt_lift[name],
+            carried[name],
+            float(np.linalg.norm(w.body_pos(name)[:2] - start[name][:2])),
+            _tilt(w, name),
+            _bottom(w, name) - table,
+            float(np.mean(gaps[name])) if gaps[name] else math.nan,
+        )
+        for name in names
+    }
+    ok, verdict = _judge(scene, w, reports, table)
+    gap = gap0 = math.nan
+    if len(scene.roles) > 1:
+        gap = float(np.hypot(*(w.body_pos(scene.roles[0])[:2] - w.body_pos(scene.roles[1])[:2])))
+        gap0 = float(np.hypot(*(start[scene.roles[0]][:2] - places[scene.roles[1]][:2])))
+    rec_cur = demo.get("tendon_current_raw", np.zeros((len(fl), 2))).astype(np.int64)
+    rec_cur = np.where(rec_cur > 32767, rec_cur - 65536, rec_cur)[:n]
+    return Report(task, ok, verdict, reports, tension, current, rec_cur.astype(float), n / RATE_HZ, w.diverged(), gap, gap0)
+
+
+def _nlerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
+    if float(np.dot(a, b)) < 0:
+        b = -b
+    q = a + (b - a) * u
+    return q / np.linalg.norm(q)
+
+
+def _cylinder(w: PhysicsWorld, name: str) -> CylinderSpec:
+    o = next(o for o in w.spec.objects if o.name == name)
+    assert isinstance(o, CylinderSpec)
+    return o
+
+
+def _bottom(w: PhysicsWorld, name: str) -> float:
+    return float(w.body_pos(name)[2]) - _cylinder(w, name).height_m / 2
+
+
+def _judge(scene: Scene, w: PhysicsWorld, rep: dict[str, ObjectReport], table: float) -> tuple[bool, str]:
+    a = scene.roles[0]
+    ra = rep[a]
+    if w.diverged():
+        return False, "the physics diverged"
+    if scene.judge == "stacked":
+        b = scene.roles[1]
+        off = float(np.hypot(*(w.body_pos(a)[:2] - w.body_pos(b)[:2])))
+        ob = _cylinder(w, b)
+        on = ra.end_off_table_m > ob.height_m * 0.8 and off < ob.diameter_m / 2 and ra.end_tilt_deg < UPRIGHT_DEG
+        if on and rep[b].end_tilt_deg < UPRIGHT_DEG:
+            return True, f"the {a} rests on the {b} ({off * 1000:.0f} mm off its axis)"
+        return False, f"the {a} ends {off * 1000:.0f} mm from the {b}'s axis, {ra.end_off_table_m * 1000:.0f} mm off the table"
+    if scene.judge in ("pulled", "placed"):
+        b = scene.roles[1]
+        d = float(np.hypot(*(w.body_pos(a)[:2] - w.body_pos(b)[:2])))
+        od = _cylinder(w, a)
+        upright = ra.end_tilt_deg < UPRIGHT_DEG
+        lifted_ok = scene.judge == "pulled" or ra.lifted_m > LIFTED_M
+        if d < od.diameter_m / 2 and upright and lifted_ok:
+            return True, f"the {a} ends on the {b} ({d * 1000:.0f} mm from its centre)"
+        return False, f"the {a} ends {d * 1000:.0f} mm from the {b}" + ("" if upright else ", fallen over")
+    if ra.lifted_m > LIFTED_M:
+        return True, f"the {a} was lifted {ra.lifted_m * 1000:.0f} mm"
+    return False, f"the {a} never left the table"
+
+
+def with_scene(params: Params, **scene: float) -> Params:
+    return replace(params, scene={**params.scene, **scene})
+
+
+def task_score(rep: Report) -> float:
+    """How far a replay is from doing what the recording did, 0 (it did) to 1 (nothing like
+    it): graded, so that a search can climb it. Stacking: the large cup lifted upright
+    (40 %) and ended on the small one (60 %); pulling: the cylinder brought to the goal,
+    upright; placing: lifted, then brought to the goal; a grasp: lifted and carried."""
+    if rep.ok:
+        return 0.0
+    if rep.diverged:
+        return 1.2
+    scene = SCENES[rep.task]
+    a = rep.objects[scene.roles[0]]
+    # an arm that never comes near the object while the cables wind cannot have wrapped it:
+    # a tenth for how far off it stayed, so that a search sees the way there
+    far = 0.1 * min(a.approach_m / 0.1, 1.0) if math.isfinite(a.approach_m) else 0.1
+    upright = 1.0 if a.tilt_at_lift_deg < UPRIGHT_DEG else max(0.0, math.cos(math.radians(a.tilt_at_lift_deg)))
+    lift = min(a.lifted_m / 0.08, 1.0) * upright
+    if scene.judge == "grasped":
+        return 0.9 - 0.6 * lift - 0.3 * min(a.carried_m / 0.3, 1.0) * upright + far
+    near = max(0.0, 1.0 - rep.end_gap_m / rep.start_gap_m) if rep.start_gap_m > 0 else 0.0
+    fallen = 0.5 if a.end_tilt_deg > UPRIGHT_DEG else 1.0
+    if scene.judge == "pulled":
+        return 0.9 - 0.9 * near * fallen + far
+    return 0.9 - 0.4 * lift - 0.5 * near * fallen * (1.0 if a.lifted_m > LIFTED_M else 0.3) + far
+
+
+def current_mismatch(rep: Report) -> float:
+    """The model's servo currents against the recorded ones (raw units, 0..1 of the limit):
+    the mean absolute difference where the recording draws half its limit or more (the
+    cables loaded: a wrap, a carry)."""
+    rec = np.abs(rep.recorded_current_raw)
+    mod = np.abs(rep.current_raw)
+    k = min(len(rec), len(mod))
+    loaded = rec[:k] >= 0.5 * CURRENT_LIMIT
+    if not loaded.any():
+        return 0.0
+    return float(np.mean(np.abs(rec[:k][loaded] - mod[:k][loaded]))) / CURRENT_LIMIT
+
+
+def write_recording(seed_dir: str, task: str, path: str, params: Params | None = None) -> Report:
+    """Replay and record: the commanded tool point (/tool/target) and the flange's tool point
+    as the physics has it (/tool/pose), the cables' pulled lengths and tensions
+    (/tendon/state), each object's pose in the simulated world (/sim/objects/<name>: its
+    ground truth) every 20 ms, and the verdict on /events; MCAP as every recording here."""
+    from ..recording import Recorder
+    from ..session import GROUND_TRUTH
+
+    rec = Recorder(
+        path,
+        {
+            "hybridctl": {"rig": "seed replay on the physics", "task": task, "recording": os.path.join(task, "demo.npz")},
+            "ground_truth": {
+                "topics": "/sim/objects/<name> (geometry_msgs/PoseStamped, each object's body pose in panda_link0)",
+                "source": "the simulated world (MuJoCo, sim/physics.py): where it has the objects, not what a sensor saw",
+            },
+        },
+    )
+    epoch = 1_700_000_000_000_000_000
+
+    from scipy.spatial.transform import Rotation
+
+    def record(t_s: float, w: PhysicsWorld, bus) -> None:
+        t_ns = epoch + int(t_s * 1e9)
+        q = w.data.xquat[w.flange]
+        quat = np.array([q[1], q[2], q[3], q[0]])
+        rec.pose(t_ns, w.flange_pos() + Rotation.from_quat(quat).as_matrix()[:, 2] * TCP_M, quat)
+        tp, tq = w.target()
+        rec.pose(t_ns, tp + Rotation.from_quat(tq).as_matrix()[:, 2] * TCP_M, tq, topic="/tool/target")
+        rec.tendons(t_ns, w.pull.tolist(), effort=w.tension().tolist())
+        for o in w.spec.objects:
+            b = w.model.body(o.name).id
+            qo = w.data.xquat[b]
+            rec.pose(t_ns, w.data.xpos[b], [qo[1], qo[2], qo[3], qo[0]], topic=GROUND_TRUTH + o.name)
+
+    try:
+        rep = replay(seed_dir, task, params, record=record)
+        rec.event(
+            epoch + int(rep.sim_s * 1e9), source="sim", event="outcome", ok=rep.ok, reason=rep.verdict, summary=rep.summary()
+        )
+    finally:
+        rec.close()
+    return rep

@@ -1,0 +1,74 @@
+"""The platform's recordings replayed on the physics (sim/replay.py): the replay is the
+recording (its tool point followed through the impedance, its ticks wound by the servos'
+pulleys), the objects stand where its camera saw them, and its recording carries the world's
+ground truth. Whether the replays grasp what the platform grasped: test_lift.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hybridctl.recording import read_recording
+from hybridctl.sim import replay as R
+
+
+def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_path):
+    rec_path = tmp_path / "push_red.mcap"
+    rep = R.write_recording(seed_dir, "push_red", str(rec_path))
+    assert rep.diverged == 0
+    assert set(rep.objects) == {"red"} and rep.summary().startswith("push_red: ")
+    demo, kp = R.load(seed_dir, "push_red")
+    rec = read_recording(str(rec_path))
+    # the flange under the impedance: the tool point follows the recording's, within the
+    # impedance's lag (1000 N/m on the flange: centimetres where the arm moves fast)
+    target = rec.topic("/tool/target").values[:, :3]
+    pose = rec.topic("/tool/pose").values[:, :3]
+    lag = np.linalg.norm(target - pose, axis=1)
+    assert np.median(lag) < 0.01 and lag.max() < 0.08, (np.median(lag), lag.max())
+    t = (rec.topic("/tool/target").t_ns - rec.topic("/tool/target").t_ns[0]) / 1e9
+    want = demo["position_m"][np.minimum((t * R.RATE_HZ).round().astype(int), len(demo["position_m"]) - 1)]
+    assert np.linalg.norm(target - want, axis=1).max() < 0.04  # the 20 Hz samples, interpolated
+    # the servos wind what the ticks say, through the pulley, where nothing loads the cables
+    # and the goal has stood for half a second (a 23 mm step of the ticks takes the MX-64's
+    # 63 rev/min a third of a second)
+    pulled = rec.topic("/tendon/state").values
+    k = np.minimum((t * R.RATE_HZ).astype(int), len(demo["tendon_ticks"]) - 1)
+    ticks = -demo["tendon_ticks"][k]
+    length = ticks * 2 * math.pi * R.Params().pulley_radius_m / R.TICKS_PER_REV
+    steady = np.array([np.all(demo["tendon_ticks"][max(0, i - 10) : i + 1] == demo["tendon_ticks"][i]) for i in k])
+    free = (np.abs(rec.effort["/tendon/state"]).max(axis=1) < 2.0) & steady  # cables hardly loaded
+    assert free.sum() > 100 and (ticks[free] > 0).any()
+    assert np.abs(pulled[free] - length[free]).max() < 0.002
+    # the objects from the source keypoints, the world's ground truth to the end, marked
+    src = {k["tag_id"]: k["position_m"] for k in kp["source_keypoints"]}
+    red0 = rec.topic("/sim/objects/red").values[0, :2]
+    assert np.linalg.norm(red0 - np.array(src[14][:2])) < 1e-6
+    assert rec.topic("/sim/objects/red").t_ns[-1] >= rec.topic("/tool/pose").t_ns[-1]
+    assert "ground_truth" in rec.metadata
+    assert [e["event"] for _t, e in rec.events] == ["outcome"]
+
+
+def test_the_scene_stands_on_the_table_its_tags_give(seed_dir):
+    _demo, kp = R.load(seed_dir, "push_red")
+    spec, table = R.world_of(R.SCENES["push_red"], kp, R.Params())
+    goal = next(k for k in kp["source_keypoints"] if k["tag_id"] == 0)
+    assert table == goal["position_m"][2]  # the goal's tag lies on the table
+    red = next(o for o in spec.objects if o.name == "red")
+    assert abs(red.height_m - R.RED_HEIGHT_M) < 1e-3 and red.ballast > 0  # screws: mass low
+    _demo, kp = R.load(seed_dir, "dynamic_grasp")
+    spec, table = R.world_of(R.SCENES["dynamic_grasp"], kp, R.Params())
+    top = next(k for k in kp["source_keypoints"] if k["tag_id"] == 14)["position_m"][2]
+    assert abs(top - R.RED_HEIGHT_M - table) < 1e-9  # the same red cylinder as push_red's
+
+
+def test_the_replay_cli_reports_and_writes_recordings(seed_dir, tmp_path):
+    from click.testing import CliRunner
+
+    from hybridctl.cli import cli
+
+    r = CliRunner().invoke(cli, ["replay", "--data", seed_dir, "--task", "push_red", "-o", str(tmp_path), "--json"])
+    assert r.exit_code in (0, 1), r.output
+    assert '"task": "push_red"' in r.output and (tmp_path / "push_red-replay.mcap").exists()
+    bad = CliRunner().invoke(cli, ["replay", "--data", seed_dir, "--task", "walls_red"])
+    assert bad.exit_code == 2 and "no replay scene for walls_red" in bad.output

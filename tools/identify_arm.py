@@ -1,0 +1,242 @@
+"""Identify the soft arm's unknowns from the platform's own recordings (issue 34).
+
+    .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
+        [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
+        [--out identify.json] [--study DIR]
+
+An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
+(PARAMETERS: each with its source or its reason), whose objective is the calibration
+recordings replayed untransported on the physics (sim/replay.py) doing what they did on the
+platform (replay.task_score: 0 when they do, graded towards 1), plus, with a fifth of the
+weight, the model's servo currents against the recorded ones where the recording's cables
+were loaded (replay.current_mismatch: the tension the real cables carried). Trials run in
+`--workers` processes sharing one journal (`--study`; an interrupted study resumes from it).
+At the end: the best parameters and their objective, each calibration and validation replay's
+report, and how far each parameter can move (x 0.8 and x 1.25, or the bound) before the
+calibration replays do worse: what holds only on a knife's edge is not a model.
+Reads ../shared/data/seed_experiments beside the clone; says so and exits if absent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "host"))
+sys.path.insert(0, ROOT)
+
+SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
+
+# (name, low, high, kind, source or reason)
+PARAMETERS = [
+    ("e_pa", 50e3, 100e3, "float", "Ecoflex 00-50's modulus: 83 kPa at 100 % (Smooth-On), 50-100 kPa measured in the literature"),
+    ("guides", 0, 20, "int", "rigid resin guides cast in (platform.md): how many of the 20 segments, from the tip, hold one"),
+    ("guide_fill", 0.0, 0.9, "float", "how much of a segment a guide fills (its length over the segment's 19 mm)"),
+    (
+        "channel_offset",
+        0.3,
+        0.85,
+        "float",
+        "the channels' distance from the axis over the local radius: inside the rubber, clear of its skin",
+    ),
+    (
+        "ventral_deg",
+        120.0,
+        240.0,
+        "float",
+        "the bending cable's side from the flange's +x; every recording has its object at 160-190 deg",
+    ),
+    ("twist_base_deg", 0.0, 360.0, "float", "where the twisting cable enters, from the bending cable (platform.md: one side)"),
+    ("twist_cross", 0.15, 0.35, "float", "where along the arm it crosses (platform.md: about a quarter)"),
+    ("twist_span", 0.05, 0.3, "float", "over how much of the length it crosses to the other side"),
+    ("twist_hand", -1, 1, "hand", "the hand of the crossing"),
+    (
+        "case_m",
+        0.0,
+        0.08,
+        "float",
+        "the case between flange and rubber (not given): at most the 28 cm tool point less the rubber",
+    ),
+    ("pulley_radius_m", 0.006, 0.016, "float", "the servos' pulleys (not given): a Dynamixel horn's size"),
+    (
+        "channel_mu",
+        0.0,
+        0.5,
+        "float",
+        "the cables' friction in their channels: 0.04-0.1 PTFE on steel, 0.3-0.5 braid on silicone (handbooks)",
+    ),
+    ("rubber_friction", 0.6, 1.5, "float", "silicone rubber on plastic: 0.8-1.2 (handbooks), widened"),
+    ("stack_two.table_z", -0.08, -0.02, "float", "stack_two's table: both its tags are on cups (tops at 0.028, 0.040 m)"),
+    ("stack_two.large_d", 0.07, 0.10, "float", "the picked cup's diameter (platform.md: the larger of two)"),
+    ("stack_two.small_d", 0.05, 0.08, "float", "the bottom cup's diameter"),
+    ("stack_two.large_kg", 0.02, 0.10, "float", "the picked cup's mass (platform.md: hollow, unweighted)"),
+]
+ARM_FIELDS = (
+    "e_pa",
+    "guides",
+    "guide_fill",
+    "channel_offset",
+    "ventral_deg",
+    "twist_base_deg",
+    "twist_cross",
+    "twist_span",
+    "twist_hand",
+    "case_m",
+)
+CURRENT_WEIGHT = 0.2
+
+
+def params_of(values: dict):
+    from hybridctl.sim import physics as P
+    from hybridctl.sim import replay as R
+
+    arm = P.SoftArmSpec(routing="paper", **{k: values[k] for k in ARM_FIELDS if k in values})
+    scene = {k: v for k, v in values.items() if k.startswith("stack_two.")}
+    return R.Params(
+        arm=arm,
+        channel_mu=values.get("channel_mu", 0.0),
+        pulley_radius_m=values.get("pulley_radius_m", 0.01),
+        rubber_friction=values.get("rubber_friction", 1.0),
+        scene=scene,
+    )
+
+
+def evaluate(values: dict, tasks: list[str]) -> tuple[float, dict]:
+    from hybridctl.sim import replay as R
+
+    params = params_of(values)
+    out = {}
+    total = 0.0
+    for task in tasks:
+        rep = R.replay(SEED, task, params)
+        s = R.task_score(rep) + CURRENT_WEIGHT * R.current_mismatch(rep)
+        total += s
+        out[task] = {"score": round(s, 4), "ok": rep.ok, "summary": rep.summary(), "diverged": rep.diverged}
+    return total / len(tasks), out
+
+
+def suggest(trial) -> dict:
+    v = {}
+    for name, lo, hi, kind, _src in PARAMETERS:
+        if name == "liners":
+            v[name] = trial.suggest_categorical(name, [0, 2])
+        elif kind == "int":
+            v[name] = trial.suggest_int(name, int(lo), int(hi))
+        elif kind == "hand":
+            v[name] = trial.suggest_categorical(name, [-1, 1])
+        else:
+            v[name] = trial.suggest_float(name, lo, hi)
+    return v
+
+
+def _worker(study_name: str, storage_path: str, n: int, seed: int, tasks: list[str]) -> None:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage_path))
+    study = optuna.load_study(study_name=study_name, storage=storage, sampler=optuna.samplers.TPESampler(seed=seed))
+
+    def objective(trial):
+        value, detail = evaluate(suggest(trial), tasks)
+        trial.set_user_attr("detail", detail)
+        return value
+
+    study.optimize(objective, n_trials=n)
+
+
+def sensitivity(best: dict, tasks: list[str], base: float) -> list[tuple[str, float, float, float, float]]:
+    """Each parameter moved down and up (x 0.8 / x 1.25 of its value, within its bounds; an
+    angle by 20 deg, a count by 3): the calibration objective there, against the best's."""
+    rows = []
+    for name, lo, hi, kind, _src in PARAMETERS:
+        if kind == "hand" or name not in best:
+            continue
+        v = best[name]
+        if kind == "int":
+            down, up = max(lo, v - 3), min(hi, v + 3)
+        elif name.endswith("_deg"):
+            down, up = v - 20.0, v + 20.0
+        elif name == "stack_two.table_z":
+            down, up = max(lo, v - 0.01), min(hi, v + 0.01)
+        else:
+            down, up = max(lo, v * 0.8), min(hi, v * 1.25)
+        s_down = evaluate({**best, name: down}, tasks)[0]
+        s_up = evaluate({**best, name: up}, tasks)[0]
+        rows.append((name, down, up, s_down - base, s_up - base))
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trials", type=int, default=120)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--calibrate", default="push_red,stack_two")
+    ap.add_argument("--validate", default="dynamic_grasp,heat_map_skill")
+    ap.add_argument("--out", default="identify.json")
+    ap.add_argument("--study", default="identify-study", help="the study's folder (its journal; resumed if it exists)")
+    ap.add_argument("--no-sensitivity", action="store_true")
+    a = ap.parse_args()
+    if not os.path.isdir(SEED):
+        print(f"the platform's seed recordings are not here (expected {SEED}): nothing to identify from")
+        return 1
+    import optuna
+
+    cal = a.calibrate.split(",")
+    val = [t for t in a.validate.split(",") if t]
+    os.makedirs(a.study, exist_ok=True)
+    path = os.path.join(a.study, "journal.log")
+    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(path))
+    name = f"arm-{'-'.join(cal)}-seed{a.seed}"
+    study = optuna.create_study(study_name=name, storage=storage, direction="minimize", load_if_exists=True)
+    left = a.trials - len([t for t in study.trials if t.state.is_finished()])
+    t0 = time.time()
+    if left > 0:
+        per = [left // a.workers + (1 if i < left % a.workers else 0) for i in range(a.workers)]
+        procs = [mp.Process(target=_worker, args=(name, path, n, a.seed + i, cal)) for i, n in enumerate(per) if n]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join()
+    study = optuna.load_study(study_name=name, storage=storage)
+    best = study.best_trial
+    print(f"study {name}: {len(study.trials)} trials, {time.time() - t0:.0f} s this run; best #{best.number}: {best.value:.4f}")
+    for k, v in best.params.items():
+        print(f"  {k:22s} {v:.6g}" if isinstance(v, float) else f"  {k:22s} {v}")
+    for d in best.user_attrs.get("detail", {}).values():
+        print(f"  calibration {d['summary']} (score {d['score']})")
+    vals = {}
+    for task in val:
+        s, d = evaluate(best.params, [task])
+        vals[task] = d[task]
+        print(f"  validation  {d[task]['summary']} (score {d[task]['score']})")
+    rows = [] if a.no_sensitivity else sensitivity(best.params, cal, best.value)
+    if rows:
+        print("  sensitivity (objective change at the parameter moved down / up):")
+        for n_, lo, hi, dd, du in rows:
+            print(f"    {n_:22s} {lo:10.4g} {dd:+.3f}   {hi:10.4g} {du:+.3f}")
+    record = {
+        "study": name,
+        "seed": a.seed,
+        "trials": len(study.trials),
+        "seconds_this_run": round(time.time() - t0),
+        "objective": best.value,
+        "best": best.params,
+        "calibration": best.user_attrs.get("detail", {}),
+        "validation": vals,
+        "sensitivity": [dict(zip(("name", "down", "up", "d_down", "d_up"), r)) for r in rows],
+        "parameters": [dict(zip(("name", "low", "high", "kind", "source"), p)) for p in PARAMETERS],
+    }
+    with open(a.out, "w") as f:
+        json.dump(record, f, indent=1, default=float)
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
