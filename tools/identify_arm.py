@@ -35,6 +35,9 @@ SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
 # (name, low, high, kind, source or reason)
 PARAMETERS = [
     ("e_pa", 50e3, 100e3, "float", "Ecoflex 00-50's modulus: 83 kPa at 100 % (Smooth-On), 50-100 kPa measured in the literature"),
+    ("spine_d_m", 0.0, 0.004, "float", "the guides as one resin core along the axis: its diameter at the base (0: none)"),
+    ("spine_tip_d_m", 0.0, 0.004, "float", "and at the tip (the 7 mm tip holds 4 mm at most)"),
+    ("liners", 0, 2, "int", "PTFE liners in the channels (the model before; platform.md mentions none): 0 or 2"),
     ("guides", 0, 20, "int", "rigid resin guides cast in (platform.md): how many of the 20 segments, from the tip, hold one"),
     ("guide_fill", 0.0, 0.9, "float", "how much of a segment a guide fills (its length over the segment's 19 mm)"),
     (
@@ -46,8 +49,8 @@ PARAMETERS = [
     ),
     (
         "ventral_deg",
-        120.0,
-        240.0,
+        150.0,
+        210.0,
         "float",
         "the bending cable's side from the flange's +x; every recording has its object at 160-190 deg",
     ),
@@ -78,6 +81,9 @@ PARAMETERS = [
 ]
 ARM_FIELDS = (
     "e_pa",
+    "spine_d_m",
+    "spine_tip_d_m",
+    "liners",
     "guides",
     "guide_fill",
     "channel_offset",
