@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from hybridctl.recording import read_recording
 from hybridctl.sim import replay as R
@@ -72,3 +73,38 @@ def test_the_replay_cli_reports_and_writes_recordings(seed_dir, tmp_path):
     assert '"task": "push_red"' in r.output and (tmp_path / "push_red-replay.mcap").exists()
     bad = CliRunner().invoke(cli, ["replay", "--data", seed_dir, "--task", "walls_red"])
     assert bad.exit_code == 2 and "no replay scene for walls_red" in bad.output
+
+
+def test_a_servo_that_winds_by_turning_down_stalls_at_its_current_limit():
+    """The recordings' servos wind their cables by turning down (their ticks fall as they
+    pull): the cable's tension must hold the pulley back in that direction too. (It pushed it
+    on, once: a stalled MX-64 ran away at 1800 rad/s and the physics diverged.) Against an arm
+    that does not give, the replay's servo in current-based position mode stalls where the
+    tension meets its current limit through the e-manual's torque constant and the pulley."""
+    from boardsim import servos as servosim
+
+    from firmware.dxl import models
+    from hybridctl.sim import physics as P
+    from hybridctl.sim.coupling import PhysicsBus
+
+    w = P.PhysicsWorld()
+    w.place(np.array([0.5, 0.0, 0.6]), P.DOWN_XYZW)
+    w.lock_arm()
+    bus = PhysicsBus(w, model=R.MX64, radius_m=0.01, directions=(-1, -1))
+    servos = [bus.servos[i] for i in bus.order]
+    for s in servos:
+        for item, value in (("operating_mode", 5), ("current_limit", R.CURRENT_LIMIT), ("torque_enable", 1), ("goal_current", R.CURRENT_LIMIT)):
+            assert s.write(item, value) == 0
+        assert s.write("goal_position", servosim.CENTER - 8000) == 0  # two turns down: 126 mm of cable
+    for _ in range(3000):
+        bus.step(0.001)
+        w.set_pull(bus.pulled_m())
+        w.step(1)
+        for pulley, t in zip(bus.loads, w.tension()):
+            pulley.tension_n = float(t)
+    m = models.model(R.MX64)
+    stall_n = R.CURRENT_LIMIT * m["current_ma_per_lsb"] / 1000 * m["stall_torque_nm"] / m["stall_current_a"] / bus.r
+    assert w.diverged() == 0
+    assert max(abs(s.omega) for s in servos) < 0.1  # stalled, not running away
+    assert np.all(np.array(bus.pulled_m()) < 0.03)  # far short of the goal
+    assert w.tension() == pytest.approx([stall_n, stall_n], rel=0.1), (w.tension(), stall_n)

@@ -37,14 +37,16 @@ MAX_BEHIND_S = 0.1  # further behind the wall clock, the physics skips ahead
 
 
 class _PulleyLoad(servosim.Load):
-    """What one servo's pulley feels: its tendon's tension from the physics."""
+    """What one servo's pulley feels: its tendon's tension from the physics, against the
+    direction that winds the cable (`direction` +1: turning up winds it; -1: turning down)."""
 
-    def __init__(self, radius_m: float) -> None:
+    def __init__(self, radius_m: float, direction: int = 1) -> None:
         super().__init__(pulley_radius_m=radius_m, slack=True)
         self.tension_n = 0.0
+        self.direction = 1 if direction >= 0 else -1
 
     def torque(self, theta: float, omega: float) -> float:
-        return self.r * self.tension_n
+        return self.direction * self.r * self.tension_n
 
 
 class PhysicsBus(servosim.SimBus):
@@ -54,7 +56,7 @@ class PhysicsBus(servosim.SimBus):
         self, world: PhysicsWorld, ids=(1, 2), model: int = 30, radius_m: float = PULLEY_RADIUS_M, directions=(1, 1)
     ) -> None:
         self.world = world
-        self.loads = [_PulleyLoad(radius_m) for _ in ids]
+        self.loads = [_PulleyLoad(radius_m, d) for d in directions]
         super().__init__([servosim.SimServo(i, model, load) for i, load in zip(ids, self.loads)])
         self.order = list(ids)
         self.directions = list(directions)
