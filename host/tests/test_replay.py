@@ -82,7 +82,6 @@ def test_a_servo_that_winds_by_turning_down_stalls_at_its_current_limit():
     that does not give, the replay's servo in current-based position mode stalls where the
     tension meets its current limit through the e-manual's torque constant and the pulley."""
     from boardsim import servos as servosim
-
     from firmware.dxl import models
     from hybridctl.sim import physics as P
     from hybridctl.sim.coupling import PhysicsBus
@@ -93,7 +92,12 @@ def test_a_servo_that_winds_by_turning_down_stalls_at_its_current_limit():
     bus = PhysicsBus(w, model=R.MX64, radius_m=0.01, directions=(-1, -1))
     servos = [bus.servos[i] for i in bus.order]
     for s in servos:
-        for item, value in (("operating_mode", 5), ("current_limit", R.CURRENT_LIMIT), ("torque_enable", 1), ("goal_current", R.CURRENT_LIMIT)):
+        for item, value in (
+            ("operating_mode", 5),
+            ("current_limit", R.CURRENT_LIMIT),
+            ("torque_enable", 1),
+            ("goal_current", R.CURRENT_LIMIT),
+        ):
             assert s.write(item, value) == 0
         assert s.write("goal_position", servosim.CENTER - 8000) == 0  # two turns down: 126 mm of cable
     for _ in range(3000):
