@@ -10,7 +10,9 @@ recordings replayed untransported on the physics (sim/replay.py) doing what they
 platform (replay.task_score: 0 when they do, graded towards 1), plus, with a fifth of the
 weight, the model's servo currents against the recorded ones where the recording's cables
 were loaded (replay.current_mismatch: the tension the real cables carried). Trials run in
-`--workers` processes sharing one journal (`--study`; an interrupted study resumes from it).
+batches of `--workers` processes, asked and told in order, so that a seed gives the same
+study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
+resumes from it (its sampler then restarts from the seed: reproducible from the start only).
 At the end: the best parameters and their objective, each calibration and validation replay's
 report, and how far each parameter can move (x 0.8 and x 1.25, or the bound) before the
 calibration replays do worse: what holds only on a knife's edge is not a model.
@@ -35,8 +37,15 @@ SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
 # (name, low, high, kind, source or reason)
 PARAMETERS = [
     ("e_pa", 50e3, 100e3, "float", "Ecoflex 00-50's modulus: 83 kPa at 100 % (Smooth-On), 50-100 kPa measured in the literature"),
-    ("spine_d_m", 0.0, 0.004, "float", "the guides as one resin core along the axis: its diameter at the base (0: none)"),
-    ("spine_tip_d_m", 0.0, 0.004, "float", "and at the tip (the 7 mm tip holds 4 mm at most)"),
+    (
+        "spine_d_m",
+        0.0,
+        0.006,
+        "float",
+        "the guides as one resin core along the axis (platform.md: resin parts set the channels): its diameter at the base (0: none)",
+    ),
+    ("spine_tip_d_m", 0.0, 0.004, "float", "and where it ends (the 7 mm tip holds 4 mm at most, beside the channels)"),
+    ("spine_end", 0.2, 1.0, "float", "how far along the arm the core runs (x the length): the paper gives no size"),
     ("liners", 0, 2, "int", "PTFE liners in the channels (the model before; platform.md mentions none): 0 or 2"),
     ("guides", 0, 20, "int", "rigid resin guides cast in (platform.md): how many of the 20 segments, from the tip, hold one"),
     ("guide_fill", 0.0, 0.9, "float", "how much of a segment a guide fills (its length over the segment's 19 mm)"),
@@ -48,11 +57,18 @@ PARAMETERS = [
         "the channels' distance from the axis over the local radius: inside the rubber, clear of its skin",
     ),
     (
-        "ventral_deg",
-        150.0,
-        210.0,
+        "channel_taper",
+        0.0,
+        1.0,
         "float",
-        "the bending cable's side from the flange's +x; every recording has its object at 160-190 deg",
+        "the channels parallel to the axis (0, a straight core pulled from the mould) or to the tapered skin (1)",
+    ),
+    (
+        "ventral_deg",
+        120.0,
+        240.0,
+        "float",
+        "the bending cable's side from the flange's +x: every recording has its object 133-157 deg from +x, to either side",
     ),
     ("twist_base_deg", 0.0, 360.0, "float", "where the twisting cable enters, from the bending cable (platform.md: one side)"),
     ("twist_cross", 0.15, 0.35, "float", "where along the arm it crosses (platform.md: about a quarter)"),
@@ -60,12 +76,13 @@ PARAMETERS = [
     ("twist_hand", -1, 1, "hand", "the hand of the crossing"),
     (
         "case_m",
-        0.0,
-        0.08,
+        0.03,
+        0.15,
         "float",
-        "the case between flange and rubber (not given): at most the 28 cm tool point less the rubber",
+        "the case between flange and rubber (platform.md: two servos and pulleys in a cylinder at the wrist;"
+        " an MX-28 is 36 x 51 x 36 mm, an MX-64 40 x 61 x 41)",
     ),
-    ("pulley_radius_m", 0.006, 0.016, "float", "the servos' pulleys (not given): a Dynamixel horn's size"),
+    ("pulley_radius_m", 0.005, 0.016, "float", "the servos' pulleys (not given): from a spool on the horn to a horn's size"),
     (
         "channel_mu",
         0.0,
@@ -83,10 +100,12 @@ ARM_FIELDS = (
     "e_pa",
     "spine_d_m",
     "spine_tip_d_m",
+    "spine_end",
     "liners",
     "guides",
     "guide_fill",
     "channel_offset",
+    "channel_taper",
     "ventral_deg",
     "twist_base_deg",
     "twist_cross",
@@ -95,6 +114,64 @@ ARM_FIELDS = (
     "case_m",
 )
 CURRENT_WEIGHT = 0.2
+# Where the study starts (enqueued before its random trials; the same every run): the arm of
+# issue 15, and the two readings of platform.md's guides that the recordings' geometry allows
+# (at the wrap the object is 31 cm out along the flange's axis and 8 cm off it, on its -x side
+# and below: docs/physics.md), each completed with the middle of every other bound
+_NOMINAL = {
+    "e_pa": 83e3,
+    "guides": 0,
+    "guide_fill": 0.0,
+    "twist_base_deg": 90.0,
+    "twist_cross": 0.25,
+    "twist_span": 0.1,
+    "twist_hand": 1,
+    "pulley_radius_m": 0.01,
+    "channel_mu": 0.1,
+    "rubber_friction": 1.0,
+    "stack_two.table_z": -0.05,
+    "stack_two.large_d": 0.085,
+    "stack_two.small_d": 0.065,
+    "stack_two.large_kg": 0.05,
+}
+STARTS = [
+    # issue 15's arm: rubber and two PTFE liners, no core, channels at 0.6 r
+    {
+        **_NOMINAL,
+        "spine_d_m": 0.0,
+        "spine_tip_d_m": 0.0,
+        "spine_end": 1.0,
+        "liners": 2,
+        "channel_offset": 0.6,
+        "channel_taper": 1.0,
+        "ventral_deg": 180.0,
+        "case_m": 0.03,
+    },
+    # a resin core in the root half (reach), the rubber and liners beyond it (a wrap that squeezes)
+    {
+        **_NOMINAL,
+        "spine_d_m": 0.005,
+        "spine_tip_d_m": 0.0,
+        "spine_end": 0.5,
+        "liners": 2,
+        "channel_offset": 0.8,
+        "channel_taper": 1.0,
+        "ventral_deg": 225.0,
+        "case_m": 0.08,
+    },
+    # a core all along, channels parallel to it (a straight arm along the tool's axis)
+    {
+        **_NOMINAL,
+        "spine_d_m": 0.0045,
+        "spine_tip_d_m": 0.0025,
+        "spine_end": 1.0,
+        "liners": 0,
+        "channel_offset": 0.85,
+        "channel_taper": 0.0,
+        "ventral_deg": 225.0,
+        "case_m": 0.06,
+    },
+]
 
 
 def params_of(values: dict):
@@ -112,14 +189,16 @@ def params_of(values: dict):
     )
 
 
-def evaluate(values: dict, tasks: list[str]) -> tuple[float, dict]:
+def evaluate(values: dict, tasks: list[str], max_s: float | None = None) -> tuple[float, dict]:
+    """The calibration objective at these values: the mean over `tasks` of how far each replay
+    is from what its recording did, plus the current mismatch (`max_s`: replay only so far)."""
     from hybridctl.sim import replay as R
 
     params = params_of(values)
     out = {}
     total = 0.0
     for task in tasks:
-        rep = R.replay(SEED, task, params)
+        rep = R.replay(SEED, task, params, max_s=max_s, early_stop=True)
         s = R.task_score(rep) + CURRENT_WEIGHT * R.current_mismatch(rep)
         total += s
         out[task] = {"score": round(s, 4), "ok": rep.ok, "summary": rep.summary(), "diverged": rep.diverged}
@@ -140,19 +219,35 @@ def suggest(trial) -> dict:
     return v
 
 
-def _worker(study_name: str, storage_path: str, n: int, seed: int, tasks: list[str]) -> None:
-    import optuna
+def _evaluate_trial(args: tuple[dict, list[str], float | None]) -> tuple[float, dict, float]:
+    values, tasks, max_s = args
+    t0 = time.time()
+    value, detail = evaluate(values, tasks, max_s)
+    return value, detail, time.time() - t0
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage_path))
-    study = optuna.load_study(study_name=study_name, storage=storage, sampler=optuna.samplers.TPESampler(seed=seed))
 
-    def objective(trial):
-        value, detail = evaluate(suggest(trial), tasks)
-        trial.set_user_attr("detail", detail)
-        return value
+def run_study(study, n: int, workers: int, tasks: list[str], max_s: float | None = None, quiet: bool = False) -> None:
+    """n trials in batches of `workers`, asked and told in order: the same seed gives the same
+    trials whatever the machine's speed (Optuna's parallel optimize does not)."""
 
-    study.optimize(objective, n_trials=n)
+    done = 0
+    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        while done < n:
+            batch = [study.ask() for _ in range(min(workers, n - done))]
+            jobs = [(suggest(t), tasks, max_s) for t in batch]
+            results = pool.map(_evaluate_trial, jobs) if pool is not None else [_evaluate_trial(j) for j in jobs]
+            for trial, (value, detail, secs) in zip(batch, results):
+                trial.set_user_attr("detail", detail)
+                trial.set_user_attr("seconds", round(secs, 1))
+                study.tell(trial, value)
+                done += 1
+                if not quiet:
+                    print(f"trial {trial.number}: {value:.4f} ({secs:.0f} s), best {study.best_value:.4f}", flush=True)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
 
 
 def sensitivity(best: dict, tasks: list[str], base: float) -> list[tuple[str, float, float, float, float]]:
@@ -186,6 +281,7 @@ def main() -> int:
     ap.add_argument("--validate", default="dynamic_grasp,heat_map_skill")
     ap.add_argument("--out", default="identify.json")
     ap.add_argument("--study", default="identify-study", help="the study's folder (its journal; resumed if it exists)")
+    ap.add_argument("--startup", type=int, default=40, help="random trials before TPE models the objective")
     ap.add_argument("--no-sensitivity", action="store_true")
     a = ap.parse_args()
     if not os.path.isdir(SEED):
@@ -199,16 +295,21 @@ def main() -> int:
     path = os.path.join(a.study, "journal.log")
     storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(path))
     name = f"arm-{'-'.join(cal)}-seed{a.seed}"
-    study = optuna.create_study(study_name=name, storage=storage, direction="minimize", load_if_exists=True)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(
+        study_name=name,
+        storage=storage,
+        direction="minimize",
+        load_if_exists=True,
+        sampler=optuna.samplers.TPESampler(seed=a.seed, n_startup_trials=a.startup),
+    )
+    if not study.trials:
+        for start in STARTS:
+            study.enqueue_trial(start)
     left = a.trials - len([t for t in study.trials if t.state.is_finished()])
     t0 = time.time()
     if left > 0:
-        per = [left // a.workers + (1 if i < left % a.workers else 0) for i in range(a.workers)]
-        procs = [mp.Process(target=_worker, args=(name, path, n, a.seed + i, cal)) for i, n in enumerate(per) if n]
-        for p in procs:
-            p.start()
-        for p in procs:
-            p.join()
+        run_study(study, left, a.workers, cal)
     study = optuna.load_study(study_name=name, storage=storage)
     best = study.best_trial
     print(f"study {name}: {len(study.trials)} trials, {time.time() - t0:.0f} s this run; best #{best.number}: {best.value:.4f}")

@@ -112,3 +112,20 @@ def test_a_servo_that_winds_by_turning_down_stalls_at_its_current_limit():
     assert max(abs(s.omega) for s in servos) < 0.1  # stalled, not running away
     assert np.all(np.array(bus.pulled_m()) < 0.03)  # far short of the goal
     assert w.tension() == pytest.approx([stall_n, stall_n], rel=0.1), (w.tension(), stall_n)
+
+
+def test_the_recordings_wrap_beside_their_objects_and_wind_freely_first(seed_dir):
+    """What the recordings alone say about the arm (tools/seed_wraps.py, docs/physics.md):
+    when the cables begin to wind, each object is 27-34 cm out along the flange's axis and 8-10
+    cm off it, on its -x side; the servos then wind thousands of ticks at a mean current near
+    zero before it holds the limit (the cable free), except in the dynamic grasp, which collides
+    first; the pull never loads them."""
+    g = {t: R.wrap_geometry(seed_dir, t) for t in R.SCENES}
+    for t, w in g.items():
+        assert 0.26 < w.along_m < 0.35 and 0.07 < w.off_axis_m < 0.10, (t, w)
+        assert abs(w.side_deg) > 125, (t, w)  # the flange's -x side, to either side of it
+    assert not g["push_red"].loaded and max(g["push_red"].free_ticks) < 2000
+    for t in ("stack_two", "heat_map_skill"):
+        assert g[t].loaded and min(g[t].free_ticks) > 4000, g[t]
+        assert max(abs(c) for c in g[t].free_current_raw) < 0.15 * R.CURRENT_LIMIT, g[t]
+    assert g["dynamic_grasp"].loaded and min(abs(c) for c in g["dynamic_grasp"].free_current_raw) > 0.4 * R.CURRENT_LIMIT

@@ -128,8 +128,13 @@ RESIN_E_PA = 2.8e9
 RESIN_POISSON = 0.35
 CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, critically damped
 # kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
-# (1e-9) is too small for the solver at 1 ms; 1e-8 changes no static shape
+# (1e-9) is too small for the solver at 1 ms; 1e-8 changes no static shape. MuJoCo integrates
+# a joint's spring explicitly, so a stiff hinge (a resin core) on a light tip segment rings
+# faster than the step can follow: each hinge gets at least the armature that keeps its own
+# frequency sqrt(k / armature) at ARMATURE_OMEGA_DT / TIMESTEP_S (statics unchanged; the tip's
+# fastest swing slowed)
 ARMATURE = 1e-8
+ARMATURE_OMEGA_DT = 0.5
 TIMESTEP_S = 0.001
 DOWN_XYZW = np.array([1.0, 0.0, 0.0, 0.0])  # the flange's z (and the soft arm) pointing down
 GRAVITY = 9.81
@@ -142,6 +147,10 @@ class SoftArmSpec:
     tip_diameter_m: float = 0.007
     segments: int = 20
     channel_offset: float = 0.6  # the tendon channels' distance from the axis, x the local radius
+    # how the channels follow the taper: 1 at channel_offset of the local radius all along
+    # (parallel to the surface), 0 at the tip's offset all along (parallel to the axis: a
+    # straight core pulled out of the mould), between them r^taper r_tip^(1 - taper)
+    channel_taper: float = 1.0
     # both channels on the arm's +x side, this far either side of it (see the header)
     channel_angle_deg: float = 30.0
     e_pa: float = E_PA
@@ -175,6 +184,7 @@ class SoftArmSpec:
     # its diameter at the base and at the tip, linear between (0: none), of clear SLA resin
     spine_d_m: float = 0.0
     spine_tip_d_m: float | None = None  # None: as at the base
+    spine_end: float = 1.0  # where the core ends, x the length (its tip diameter there)
 
     def channel_angle(self, k: int, s: float) -> float:
         """Cable k's channel (1 or 2) at arc length s: its angle round the axis (rad) from +x."""
@@ -187,6 +197,11 @@ class SoftArmSpec:
         u = min(max(u, 0.0), 1.0)
         return v + math.radians(self.twist_base_deg) + self.twist_hand * math.pi * u
 
+    def offset(self, s: float) -> float:
+        """The channels' distance from the axis at arc length s (m)."""
+        r, tip = self.radius(s), self.tip_diameter_m / 2
+        return self.channel_offset * r**self.channel_taper * tip ** (1.0 - self.channel_taper)
+
     def bend_factor(self, i: int) -> float:
         """How much stiffer segment i bends than its rubber alone: a rigid guide of guide_fill of
         its length leaves the rest to bend."""
@@ -196,7 +211,10 @@ class SoftArmSpec:
 
     def spine_d(self, s: float) -> float:
         tip = self.spine_d_m if self.spine_tip_d_m is None else self.spine_tip_d_m
-        return self.spine_d_m + (tip - self.spine_d_m) * s / self.length_m
+        end = self.spine_end * self.length_m
+        if s > end:
+            return 0.0
+        return self.spine_d_m + (tip - self.spine_d_m) * s / max(end, 1e-9)
 
     def spine_ei(self, s: float) -> float:
         """The resin core's bending stiffness at arc length s (N m^2): E pi d^4 / 64."""
@@ -388,14 +406,16 @@ def mjcf(spec: WorldSpec) -> str:
     for i in range(arm.segments):
         rm, mass, kb = arm.segment(i)
         kt = arm.k_twist(i)
-        off = arm.channel_offset * rm
+        arm_b = max(ARMATURE, kb * (TIMESTEP_S / ARMATURE_OMEGA_DT) ** 2)
+        arm_t = max(ARMATURE, kt * (TIMESTEP_S / ARMATURE_OMEGA_DT) ** 2)
+        off = arm.offset((i + 0.5) * seg)
         eps = min(off, seg / 2)  # the channel's guides: this far from each end of the segment
         pos = f"0 0 {arm.case_m:.6f}" if i == 0 else f"0 0 {seg:.6f}"
         body += (
             f'<body name="seg{i}" pos="{pos}">'
-            f'<joint name="bx{i}" type="hinge" axis="1 0 0" armature="{ARMATURE}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
-            f'<joint name="by{i}" type="hinge" axis="0 1 0" armature="{ARMATURE}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
-            f'<joint name="tz{i}" type="hinge" axis="0 0 1" armature="{ARMATURE}" stiffness="{kt:.6g}" damping="{kt * spec.viscous_s:.6g}"/>'
+            f'<joint name="bx{i}" type="hinge" axis="1 0 0" armature="{arm_b:.3g}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
+            f'<joint name="by{i}" type="hinge" axis="0 1 0" armature="{arm_b:.3g}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
+            f'<joint name="tz{i}" type="hinge" axis="0 0 1" armature="{arm_t:.3g}" stiffness="{kt:.6g}" damping="{kt * spec.viscous_s:.6g}"/>'
             f'<geom name="g{i}" type="capsule" fromto="0 0 0 0 0 {seg:.6f}" size="{rm:.6f}" mass="{mass:.6g}" '
             f'friction="{RUBBER_FRICTION} 0.005 0.0001" contype="2" conaffinity="3" rgba="0.95 0.55 0.45 1"/>'
             + "".join(
@@ -406,7 +426,7 @@ def mjcf(spec: WorldSpec) -> str:
             )
         )
         close += "</body>"
-    r0 = arm.radius(0.0) * arm.channel_offset
+    r0 = arm.offset(0.0)
     a1, a2 = arm.channel_angle(1, 0.0), arm.channel_angle(2, 0.0)
     objs = "".join(o.xml(spec.table_z) for o in spec.objects)
     tendons = ""
@@ -586,7 +606,7 @@ class PhysicsWorld:
         self._bend_qpos = np.array(
             [self.model.joint(f"{a}{i}").qposadr[0] for i in range(arm.segments) for a in ("bx", "by")], dtype=int
         )
-        self._lever = np.repeat([arm.channel_offset * arm.segment(i)[0] for i in range(arm.segments)], 2)
+        self._lever = np.repeat([arm.offset((i + 0.5) * arm.seg_len) for i in range(arm.segments)], 2)
 
     def channel_friction(self) -> None:
         """A cable pulled round a bend of angle phi in its channel holds T (e^(mu phi) - 1) of

@@ -133,13 +133,14 @@ class Params:
 @dataclass
 class ObjectReport:
     name: str
-    lifted_m: float  # the highest its bottom got off the table
+    lifted_m: float  # the highest its bottom got off the table while the arm held it
     tilt_at_lift_deg: float  # its tilt then
     carried_m: float  # how far it went (horizontally) while off the table
     moved_m: float  # from where it stood to where it ended, horizontally
     end_tilt_deg: float
     end_off_table_m: float
     approach_m: float = math.nan  # while the recording winds its cables: how close the arm comes (mean of the closest)
+    wrap_deg: float = 0.0  # the most of its circumference the arm touched at once, seen from above, within its height
 
     def line(self) -> str:
         what = (
@@ -151,6 +152,7 @@ class ObjectReport:
             f"{self.name}: {what}; moved {self.moved_m * 1000:.0f} mm, ends tilted {self.end_tilt_deg:.0f} deg"
             + (f", {self.end_off_table_m * 1000:.0f} mm off the table" if self.end_off_table_m > LIFTED_M else "")
             + (f"; the arm {self.approach_m * 1000:.0f} mm off it while winding" if math.isfinite(self.approach_m) else "")
+            + (f", round {self.wrap_deg:.0f} deg of it" if self.wrap_deg > 0 else "")
         )
 
 
@@ -218,9 +220,55 @@ def _tilt(w: PhysicsWorld, name: str) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(w.body_up(name)[2])))))
 
 
-def replay(seed_dir: str, task: str, params: Params | None = None, record=None, max_s: float | None = None) -> Report:
+def _wrap_deg(w: PhysicsWorld, name: str, seg_ids: list[int], seg_r: np.ndarray, half: float) -> float:
+    """How much of an object's circumference the arm touches now (deg, in 15 deg sectors seen
+    from above): the segments' middles within 5 mm of its side, between its bottom and top."""
+    o = _cylinder(w, name)
+    c = w.body_pos(name)
+    mid = w.data.xpos[seg_ids] + w.data.xmat[seg_ids].reshape(-1, 3, 3)[:, :, 2] * half
+    gap = np.hypot(mid[:, 0] - c[0], mid[:, 1] - c[1]) - o.diameter_m / 2 - seg_r
+    z0 = c[2] - o.height_m / 2
+    near = (gap < 0.005) & (mid[:, 2] > z0) & (mid[:, 2] < z0 + o.height_m)
+    if not near.any():
+        return 0.0
+    ang = np.arctan2(mid[near, 1] - c[1], mid[near, 0] - c[0])
+    return 15.0 * len(np.unique(np.floor((ang + math.pi) / math.radians(15.0))))
+
+
+HELD_SAMPLES = 10  # off the table and touching the arm for 0.5 s: held, not knocked flying
+
+
+def _held(w: PhysicsWorld, name: str, seg_ids: list[int], seg_r: np.ndarray, half: float) -> bool:
+    """Whether the arm touches the object now (a segment within 1 cm of its surface, in its own
+    frame): an object off the table counts as lifted only while held, not when knocked flying."""
+    o = _cylinder(w, name)
+    b = w.model.body(name).id
+    R = w.data.xmat[b].reshape(3, 3)
+    mid = w.data.xpos[seg_ids] + w.data.xmat[seg_ids].reshape(-1, 3, 3)[:, :, 2] * half
+    loc = (mid - w.data.xpos[b]) @ R
+    radial = np.hypot(loc[:, 0], loc[:, 1]) - o.diameter_m / 2 - seg_r
+    axial = np.abs(loc[:, 2]) - o.height_m / 2 - seg_r
+    return bool(np.any(np.maximum(radial, axial) < 0.01))
+
+
+# a replay may stop once the recording has taken its tool this far from where it wound the
+# cables (up, for a grasp; across the table, for a pull) and the object did not come with it
+# (`early_stop`): nothing after can be a success
+EARLY_STOP_RISE_M = 0.15
+
+
+def replay(
+    seed_dir: str,
+    task: str,
+    params: Params | None = None,
+    record=None,
+    max_s: float | None = None,
+    early_stop: bool = False,
+) -> Report:
     """Replay one seed demonstration on the physics; `record(t_s, world, bus)` is called every
-    RECORD_S of it (to write a recording)."""
+    RECORD_S of it (to write a recording). With `early_stop` (an identification's many
+    trials) a grasping replay ends where the recording has risen EARLY_STOP_RISE_M with its
+    object left on the table."""
     params = params or Params()
     scene = SCENES[task]
     demo, kp = load(seed_dir, task)
@@ -264,6 +312,11 @@ def replay(seed_dir: str, task: str, params: Params | None = None, record=None, 
     radius = {o.name: o.diameter_m / 2 for o in spec.objects if isinstance(o, CylinderSpec)}
     winding = np.r_[False, np.abs(np.diff(ticks, axis=0)).max(axis=1) > 5]  # the cables being wound, by the recording
     gaps: dict[str, list[float]] = {k: [] for k in names}
+    wraps = dict.fromkeys(names, 0.0)
+    held_for = dict.fromkeys(names, 0)  # samples in a row off the table and touching the arm
+    role = scene.roles[0]
+    wound_k = int(np.argmax(winding)) if winding.any() else len(winding)
+    wound_at = demo["position_m"][min(wound_k, len(winding) - 1)]
     per = int(round(1.0 / RATE_HZ / STEP_S))
     for k in range(n):
         k1 = min(k + 1, n - 1)
@@ -289,18 +342,28 @@ def replay(seed_dir: str, task: str, params: Params | None = None, record=None, 
                 c = w.body_pos(name)
                 d = np.hypot(segs[:, 0] - c[0], segs[:, 1] - c[1]) - radius[name] - seg_r
                 gaps[name].append(max(float(d.min()), 0.0))
+                wraps[name] = max(wraps[name], _wrap_deg(w, name, seg_ids, seg_r, spec.arm.seg_len / 2))
         for name in names:
             p = w.body_pos(name)
             h = _bottom(w, name) - table
-            if h > lifted[name]:
+            held_for[name] = held_for[name] + 1 if h > LIFTED_M and _held(w, name, seg_ids, seg_r, spec.arm.seg_len / 2) else 0
+            held = held_for[name] >= HELD_SAMPLES
+            if held and h > lifted[name]:
                 lifted[name], tilt_lift[name] = h, _tilt(w, name)
-            if h > LIFTED_M:
+            if held:
                 if last_xy[name] is not None:
                     carried[name] += float(np.linalg.norm(p[:2] - last_xy[name]))
                 last_xy[name] = p[:2].copy()
             else:
                 last_xy[name] = None
-        if w.diverged():  # MuJoCo reset the world: nothing after says anything
+        stop = False
+        if early_stop and k > wound_k:
+            if scene.judge == "pulled":
+                away = float(np.hypot(*(demo["position_m"][k, :2] - wound_at[:2])))
+                stop = away > EARLY_STOP_RISE_M and float(np.hypot(*(w.body_pos(role)[:2] - start[role][:2]))) < 0.02
+            else:
+                stop = demo["position_m"][k, 2] > wound_at[2] + EARLY_STOP_RISE_M and lifted[role] <= LIFTED_M
+        if w.diverged() or stop:  # MuJoCo reset the world (nothing after says anything), or nothing can come
             n = k + 1
             tension, current = tension[:n], current[:n]
             break
@@ -316,6 +379,7 @@ def replay(seed_dir: str, task: str, params: Params | None = None, record=None, 
             _tilt(w, name),
             _bottom(w, name) - table,
             float(np.mean(gaps[name])) if gaps[name] else math.nan,
+            wraps[name],
         )
         for name in names
     }
@@ -379,27 +443,29 @@ def with_scene(params: Params, **scene: float) -> Params:
 
 def task_score(rep: Report) -> float:
     """How far a replay is from doing what the recording did, 0 (it did) to 1 (nothing like
-    it): graded, so that a search can climb it. Stacking: the large cup lifted upright
-    (40 %) and ended on the small one (60 %); pulling: the cylinder brought to the goal,
-    upright; placing: lifted, then brought to the goal; a grasp: lifted and carried."""
+    it): graded, so that a search can climb it. The way there, a tenth each: the arm came
+    near the object while the cables wound, and wrapped it (the most of its circumference
+    touched, up to half). Then stacking: the large cup lifted upright (30 %) and ended on the
+    small one (50 %); pulling: the cylinder brought to the goal, upright (80 %); placing:
+    lifted (30 %), then brought to the goal (50 %); a grasp: lifted (50 %) and carried (30 %)."""
     if rep.ok:
         return 0.0
     if rep.diverged:
         return 1.2
     scene = SCENES[rep.task]
     a = rep.objects[scene.roles[0]]
-    # an arm that never comes near the object while the cables wind cannot have wrapped it:
-    # a tenth for how far off it stayed, so that a search sees the way there
-    far = 0.1 * min(a.approach_m / 0.1, 1.0) if math.isfinite(a.approach_m) else 0.1
+    reach = 0.1 * (1.0 - min(a.approach_m / 0.1, 1.0)) if math.isfinite(a.approach_m) else 0.0
+    wrap = 0.1 * min(a.wrap_deg / 180.0, 1.0)
     upright = 1.0 if a.tilt_at_lift_deg < UPRIGHT_DEG else max(0.0, math.cos(math.radians(a.tilt_at_lift_deg)))
     lift = min(a.lifted_m / 0.08, 1.0) * upright
+    base = 1.0 - reach - wrap
     if scene.judge == "grasped":
-        return 0.9 - 0.6 * lift - 0.3 * min(a.carried_m / 0.3, 1.0) * upright + far
+        return base - 0.5 * lift - 0.3 * min(a.carried_m / 0.3, 1.0) * upright
     near = max(0.0, 1.0 - rep.end_gap_m / rep.start_gap_m) if rep.start_gap_m > 0 else 0.0
     fallen = 0.5 if a.end_tilt_deg > UPRIGHT_DEG else 1.0
     if scene.judge == "pulled":
-        return 0.9 - 0.9 * near * fallen + far
-    return 0.9 - 0.4 * lift - 0.5 * near * fallen * (1.0 if a.lifted_m > LIFTED_M else 0.3) + far
+        return base - 0.8 * near * fallen
+    return base - 0.3 * lift - 0.5 * near * fallen * (1.0 if a.lifted_m > LIFTED_M else 0.3)
 
 
 def current_mismatch(rep: Report) -> float:
@@ -458,3 +524,59 @@ def write_recording(seed_dir: str, task: str, path: str, params: Params | None =
     finally:
         rec.close()
     return rep
+
+
+@dataclass
+class WrapGeometry:
+    """Where a recording's object was when its cables began to wind, and what its servos
+    did: read from the recording alone (no physics), for the arm's identification."""
+
+    task: str
+    wind_sample: int  # the first sample whose ticks move
+    tilt_deg: float  # the flange's z axis from straight down then
+    along_m: float  # the object's tag along the flange's z axis (the tool point is at TCP_M)
+    off_axis_m: float  # and its distance from that axis
+    side_deg: float  # the side it is on, round the axis from the flange's +x
+    above_top_m: float  # the tool point's height over the object's tag (its top)
+    free_ticks: tuple[int, int]  # each servo's travel from the wind's start until its current holds the limit (or its furthest)
+    free_current_raw: tuple[float, float]  # each servo's mean present current over that travel
+    loaded: bool  # whether the current reached the limit at all
+
+
+def wrap_geometry(seed_dir: str, task: str) -> WrapGeometry:
+    from scipy.spatial.transform import Rotation
+
+    scene = SCENES[task]
+    demo, kp = load(seed_dir, task)
+    tag = next(o.tag for o in scene.objects if o.name == scene.roles[0])
+    obj = next(np.array(k["position_m"], dtype=float) for k in kp["source_keypoints"] if k["tag_id"] == tag)
+    ticks = demo["tendon_ticks"]
+    cur = demo["tendon_current_raw"].astype(np.int64)
+    cur = np.where(cur > 32767, cur - 65536, cur)
+    moving = np.abs(np.diff(ticks, axis=0)).max(axis=1) > 5
+    i = int(np.argmax(moving)) + 1
+    R = Rotation.from_quat(demo["orientation_wxyz"][i, [1, 2, 3, 0]]).as_matrix()
+    flange = demo["position_m"][i] - TCP_M * R[:, 2]
+    loc = R.T @ (obj - flange)
+    free, mean, loaded = [], [], False
+    for j in range(2):
+        # the limit held: six samples in a row at 85 % of it or more
+        at = np.abs(cur[i:, j]) >= 0.85 * CURRENT_LIMIT
+        run = np.convolve(at, np.ones(6), "valid") >= 6
+        k = i + int(np.argmax(run)) if run.any() else len(ticks) - 1
+        loaded = loaded or bool(run.any())
+        # never loaded: the furthest it wound
+        free.append(int(np.abs(ticks[i - 1 : k + 1, j] - ticks[i - 1, j]).max()))
+        mean.append(float(np.mean(cur[i:k, j])) if k > i else 0.0)
+    return WrapGeometry(
+        task,
+        i,
+        math.degrees(math.acos(max(-1.0, min(1.0, -float(R[2, 2]))))),
+        float(loc[2]),
+        float(math.hypot(loc[0], loc[1])),
+        math.degrees(math.atan2(loc[1], loc[0])),
+        float(demo["position_m"][i, 2] - obj[2]),
+        (free[0], free[1]),
+        (mean[0], mean[1]),
+        loaded,
+    )

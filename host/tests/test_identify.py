@@ -1,0 +1,51 @@
+"""tools/identify_arm.py: the arm's unknowns identified by a seeded search over the replays of
+the platform's recordings (issue 34). The study itself takes hours (BENCHMARKS.md); here, that
+a seed gives the same trials and the same objective twice, and that every parameter has its
+bounds and its source."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _tool():
+    spec = importlib.util.spec_from_file_location("identify_arm", os.path.join(ROOT, "tools", "identify_arm.py"))
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_every_parameter_has_bounds_a_kind_and_its_source():
+    from hybridctl.sim import physics as P
+
+    tool = _tool()
+    names = [p[0] for p in tool.PARAMETERS]
+    assert len(names) == len(set(names))
+    for name, lo, hi, kind, source in tool.PARAMETERS:
+        assert lo < hi, name
+        assert kind in ("float", "int", "hand"), name
+        assert len(source) > 20, name  # a source or a reason, not a label
+    arm = P.SoftArmSpec()
+    for name in tool.ARM_FIELDS:
+        assert hasattr(arm, name) and name in names, name
+
+
+def test_a_seed_gives_the_same_study_twice(seed_dir):
+    optuna = pytest.importorskip("optuna")
+    tool = _tool()
+    if tool.SEED != seed_dir and not os.path.isdir(tool.SEED):
+        pytest.skip(f"the tool reads the recordings beside the clone ({tool.SEED})")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    runs = []
+    for _ in range(2):
+        study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=3, n_startup_trials=2))
+        tool.run_study(study, 3, 1, ["push_red"], max_s=1.0, quiet=True)
+        runs.append([(t.params, t.value) for t in study.trials])
+    assert runs[0] == runs[1]
+    assert len({str(p) for p, _v in runs[0]}) == 3  # three different trials
