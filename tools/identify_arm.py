@@ -14,8 +14,9 @@ batches of `--workers` processes, asked and told in order, so that a seed gives 
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
 At the end: the best parameters and their objective, each calibration and validation replay's
-report, and how far each parameter can move (x 0.8 and x 1.25, or the bound) before the
-calibration replays do worse: what holds only on a knife's edge is not a model.
+report, and how far each parameter can move (MARGIN_STEPS of its range, each way) before a
+calibration replay that succeeds stops succeeding: what holds only on a knife's edge is not
+a model.
 Reads ../shared/data/seed_experiments beside the clone; says so and exits if absent.
 """
 
@@ -250,26 +251,56 @@ def run_study(study, n: int, workers: int, tasks: list[str], max_s: float | None
             pool.join()
 
 
-def sensitivity(best: dict, tasks: list[str], base: float) -> list[tuple[str, float, float, float, float]]:
-    """Each parameter moved down and up (x 0.8 / x 1.25 of its value, within its bounds; an
-    angle by 20 deg, a count by 3): the calibration objective there, against the best's."""
-    rows = []
-    for name, lo, hi, kind, _src in PARAMETERS:
-        if kind == "hand" or name not in best:
-            continue
-        v = best[name]
+MARGIN_STEPS = (0.02, 0.05, 0.1, 0.2, 0.4)  # moves tried, as shares of a parameter's range
+
+
+def _ok_tasks(values: dict, tasks: list[str]) -> bool:
+    from hybridctl.sim import replay as R
+
+    params = params_of(values)
+    return all(R.replay(SEED, t, params, early_stop=True).ok for t in tasks)
+
+
+def _margin(args: tuple[dict, list[str], str, int]) -> tuple[str, int, float, bool]:
+    """How far (as a share of its range) one parameter moves one way before a calibration
+    replay that did what its recording did stops doing it: the largest step that held, and
+    whether the bound came before a failure."""
+    best, tasks, name, sign = args
+    lo, hi, kind = next((p[1], p[2], p[3]) for p in PARAMETERS if p[0] == name)
+    held = 0.0
+    for step in MARGIN_STEPS:
+        v = best[name] + sign * step * (hi - lo)
+        if v < lo or v > hi:
+            return name, sign, held, True
         if kind == "int":
-            down, up = max(lo, v - 3), min(hi, v + 3)
-        elif name.endswith("_deg"):
-            down, up = v - 20.0, v + 20.0
-        elif name == "stack_two.table_z":
-            down, up = max(lo, v - 0.01), min(hi, v + 0.01)
-        else:
-            down, up = max(lo, v * 0.8), min(hi, v * 1.25)
-        s_down = evaluate({**best, name: down}, tasks)[0]
-        s_up = evaluate({**best, name: up}, tasks)[0]
-        rows.append((name, down, up, s_down - base, s_up - base))
-    return rows
+            v = int(round(v))
+            if v == best[name]:
+                continue
+        if not _ok_tasks({**best, name: v}, tasks):
+            return name, sign, held, False
+        held = step
+    return name, sign, held, False
+
+
+def margins(best: dict, tasks: list[str], workers: int) -> dict[str, tuple[str, str]]:
+    """Each parameter's margin down and up before the calibration replays that succeed at the
+    best stop succeeding: what holds only on a knife's edge is not a model."""
+    ok = [t for t in tasks if _ok_tasks(best, [t])]
+    if not ok:
+        return {}
+    jobs = [(best, ok, p[0], sign) for p in PARAMETERS if p[3] != "hand" and p[0] in best for sign in (-1, 1)]
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            res = pool.map(_margin, jobs)
+    else:
+        res = [_margin(j) for j in jobs]
+    out: dict[str, list[str]] = {}
+    for name, sign, m, bound in res:
+        show = f"{m:.0%}" + (" then the bound" if bound else "")
+        if m == MARGIN_STEPS[-1] and not bound:
+            show = f">= {m:.0%}"
+        out.setdefault(name, ["", ""])[0 if sign < 0 else 1] = show
+    return {k: (v[0], v[1]) for k, v in out.items()}
 
 
 def main() -> int:
@@ -322,11 +353,13 @@ def main() -> int:
         s, d = evaluate(best.params, [task])
         vals[task] = d[task]
         print(f"  validation  {d[task]['summary']} (score {d[task]['score']})")
-    rows = [] if a.no_sensitivity else sensitivity(best.params, cal, best.value)
-    if rows:
-        print("  sensitivity (objective change at the parameter moved down / up):")
-        for n_, lo, hi, dd, du in rows:
-            print(f"    {n_:22s} {lo:10.4g} {dd:+.3f}   {hi:10.4g} {du:+.3f}")
+    marg = {} if a.no_sensitivity else margins(best.params, cal, a.workers)
+    if marg:
+        print("  margins: how far each parameter moves, as a share of its range, before a calibration replay")
+        print(f"  that succeeds stops succeeding (down / up; steps {', '.join(f'{m:.0%}' for m in MARGIN_STEPS)};")
+        print("  0% where the smallest already fails):")
+        for n_, (dn, up) in marg.items():
+            print(f"    {n_:22s} {dn:>18s} / {up}")
     record = {
         "study": name,
         "seed": a.seed,
@@ -336,7 +369,7 @@ def main() -> int:
         "best": best.params,
         "calibration": best.user_attrs.get("detail", {}),
         "validation": vals,
-        "sensitivity": [dict(zip(("name", "down", "up", "d_down", "d_up"), r)) for r in rows],
+        "margins": {k: {"down": v[0], "up": v[1]} for k, v in marg.items()},
         "parameters": [dict(zip(("name", "low", "high", "kind", "source"), p)) for p in PARAMETERS],
     }
     with open(a.out, "w") as f:

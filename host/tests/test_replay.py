@@ -16,7 +16,9 @@ from hybridctl.sim import replay as R
 
 def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_path):
     rec_path = tmp_path / "push_red.mcap"
-    rep = R.write_recording(seed_dir, "push_red", str(rec_path))
+    # issue 15's arm: soft, its cables unloaded while they wind (the identified arm's are
+    # loaded as soon as they do), so that the servos' kinematics shows alone
+    rep = R.write_recording(seed_dir, "push_red", str(rec_path), R.ISSUE15)
     assert rep.diverged == 0
     assert set(rep.objects) == {"red"} and rep.summary().startswith("push_red: ")
     demo, kp = R.load(seed_dir, "push_red")
@@ -36,7 +38,7 @@ def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_p
     pulled = rec.topic("/tendon/state").values
     k = np.minimum((t * R.RATE_HZ).astype(int), len(demo["tendon_ticks"]) - 1)
     ticks = -demo["tendon_ticks"][k]
-    length = ticks * 2 * math.pi * R.Params().pulley_radius_m / R.TICKS_PER_REV
+    length = ticks * 2 * math.pi * R.ISSUE15.pulley_radius_m / R.TICKS_PER_REV
     steady = np.array([np.all(demo["tendon_ticks"][max(0, i - 10) : i + 1] == demo["tendon_ticks"][i]) for i in k])
     free = (np.abs(rec.effort["/tendon/state"]).max(axis=1) < 2.0) & steady  # cables hardly loaded
     assert free.sum() > 100 and (ticks[free] > 0).any()
@@ -68,9 +70,15 @@ def test_the_replay_cli_reports_and_writes_recordings(seed_dir, tmp_path):
 
     from hybridctl.cli import cli
 
-    r = CliRunner().invoke(cli, ["replay", "--data", seed_dir, "--task", "push_red", "-o", str(tmp_path), "--json"])
-    assert r.exit_code in (0, 1), r.output
-    assert '"task": "push_red"' in r.output and (tmp_path / "push_red-replay.mcap").exists()
+    # the identified arm (physics.IDENTIFIED_ARM) pulls as the platform did: the demonstration in
+    # its own scene, and one of the trials the platform ran with it, transported with the
+    # paper's settings (not seen by the identification)
+    r = CliRunner().invoke(
+        cli, ["replay", "--data", seed_dir, "--task", "push_red", "--trials", "target_1", "-o", str(tmp_path), "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    assert '"trial": "target_1"' in r.output and '"ok": true' in r.output
+    assert (tmp_path / "push_red-target_1-replay.mcap").exists()
     bad = CliRunner().invoke(cli, ["replay", "--data", seed_dir, "--task", "walls_red"])
     assert bad.exit_code == 2 and "no replay scene for walls_red" in bad.output
 

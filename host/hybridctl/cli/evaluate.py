@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 
@@ -130,17 +131,35 @@ def eval_cmd(protocols, trials, variants, scenes_file, seed, data_dir, out, work
     type=click.Path(file_okay=False),
     help="write each replay's recording (MCAP, with the world's ground truth) here",
 )
+@click.option(
+    "--trials",
+    default="source",
+    show_default=True,
+    help="source: each demonstration in its own scene; all: also every trial the platform ran with it, the "
+    "demonstration transported with the paper's settings; or trial names (target_3,target_5)",
+)
+@click.option(
+    "--arm",
+    type=click.Choice(["identified", "issue15"]),
+    default="identified",
+    show_default=True,
+    help="the arm identified from these recordings (tools/identify_arm.py), or issue 15's",
+)
+@click.option("--workers", type=click.IntRange(1, 64), default=1, show_default=True, help="replays in parallel processes")
 @click.option("--json", "as_json", is_flag=True, help="print the reports as JSON lines")
 @errors_as_click(_eval_types)
-def replay_cmd(data_dir, tasks, out_dir, as_json):
-    """Replay the platform's own demonstrations, untransported, on the physics rig.
+def replay_cmd(data_dir, tasks, out_dir, trials, arm, workers, as_json):
+    """Replay the platform's own demonstrations on the physics rig.
 
     Each recording is played open loop in its own scene (the objects where the platform's
     camera saw them): the recorded tool point 28 cm along the flange, the servos' recorded
-    ticks as their goals in current-based position mode. The report says per recording what
-    the objects did (lifted, carried, placed, pulled) and whether it did what it did on the
-    real arm: the physics model's fidelity test (sim/replay.py)."""
+    ticks as their goals in current-based position mode. With --trials all, every trial the
+    platform ran is replayed too, the demonstration transported to its keypoints with the
+    paper's settings. The report says per replay what the objects did (lifted, carried,
+    placed, pulled) and whether it did what it did on the real arm: the physics model's
+    fidelity test (sim/replay.py). Exits 0 only if every replay did."""
     import json
+    import multiprocessing as mp
 
     from ..sim import replay as R
 
@@ -148,22 +167,53 @@ def replay_cmd(data_dir, tasks, out_dir, as_json):
     unknown = [t for t in names if t not in R.SCENES]
     if unknown:
         raise click.UsageError(f"no replay scene for {', '.join(unknown)}; known: {', '.join(R.SCENES)}")
-    if out_dir:
-        os.makedirs(out_dir, exist_ok=True)
-    done = 0
+    jobs: list[tuple[str, str, str | None, str | None]] = []
     for t in names:
-        if out_dir:
-            rep = R.write_recording(data_dir, t, os.path.join(out_dir, f"{t}-replay.mcap"))
+        recorded = [k["trial"] for k in R.load(data_dir, t)[1].get("targets", [])]
+        if trials in ("source", "all"):
+            chosen = [None] + (recorded if trials == "all" else [])
         else:
-            rep = R.replay(data_dir, t)
-        done += int(rep.ok)
+            chosen = [v.strip() for v in trials.split(",") if v.strip()]
+            missing = [v for v in chosen if v not in recorded]
+            if missing:
+                raise click.UsageError(f"{t} has no trial {', '.join(missing)}; its trials: {', '.join(recorded) or 'none'}")
+        for c in chosen:
+            path = None
+            if out_dir:
+                os.makedirs(out_dir, exist_ok=True)
+                path = os.path.join(out_dir, f"{t}-{c or 'source'}-replay.mcap")
+            jobs.append((data_dir, t, c, path))
+    run = functools.partial(_replay_one, arm=arm)
+    if workers > 1 and len(jobs) > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            results = pool.map(run, jobs)
+    else:
+        results = [run(j) for j in jobs]
+    done = 0
+    for (_d, _t, c, _p), rep in zip(jobs, results):
+        done += int(rep["ok"])
         if as_json:
-            click.echo(
-                json.dumps(
-                    {"task": t, "ok": rep.ok, "verdict": rep.verdict, "objects": {k: vars(v) for k, v in rep.objects.items()}}
-                )
-            )
+            click.echo(json.dumps(rep))
         else:
-            click.echo(rep.summary())
-    click.echo(f"{done} of {len(names)} replays did what the platform did", err=True)
-    sys.exit(0 if done == len(names) else 1)
+            click.echo(f"{c or 'source'}: {rep['summary']}" if trials != "source" else rep["summary"])
+    click.echo(f"{done} of {len(jobs)} replays did what the platform did", err=True)
+    sys.exit(0 if done == len(jobs) else 1)
+
+
+def _replay_one(job: tuple[str, str, str | None, str | None], arm: str) -> dict:
+    from ..sim import replay as R
+
+    data_dir, task, target, path = job
+    params = R.ARMS[arm]
+    if path:
+        rep = R.write_recording(data_dir, task, path, params, target=target)
+    else:
+        rep = R.replay(data_dir, task, params, target=target)
+    return {
+        "task": task,
+        "trial": target or "source",
+        "ok": rep.ok,
+        "verdict": rep.verdict,
+        "summary": rep.summary(),
+        "objects": {k: vars(v) for k, v in rep.objects.items()},
+    }

@@ -89,16 +89,11 @@ The objects: cylinders (the paper's 6.5-8 cm, 75-300 g), open cups built of a ba
 wall of boxes, flat goal markers, two walls with an opening between them; sim/outcomes.py judges a run by them with the paper's
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
-Not yet (issue 15): a lift that keeps the object upright. A coil round a standing object
-lying on the table is a grip at its foot: lifted by the flange at one side of the coil, a
-cylinder tips out of it, and a tapered cup comes up held but turned 50-170 deg (tried
-2026-12-17, not in a test). The stacking task needs the large cup upright on the small one.
-Contact patches on the arm's geoms (condim 6: torsional and rolling friction) were tried on
-2026-12-18 and change none of this (README, "Not yet"); what a chain of capsules may lack is
-a wrap that resists the cup's turning like a collar, as a band of thick rubber does. Nor do,
-tried 2026-12-21: a channel winding round the axis (an overview of the paper has one cable
-twist the arm; 0.25-1.5 turns, and wound 80 mm it diverges at the 1 ms step), a base-heavy
-cup, a pre-set collar above the cup's centre of mass, or a 3-30 times stiffer rubber.
+The arm identified from the platform's own recordings (issue 34) is IDENTIFIED_ARM below: a
+resin core and rigid guides in the rubber, the channels between the skin's taper and the
+axis, the bending cable on the flange's -x side, a 7.7 cm case. It pulls as the recordings
+did and lifts nothing yet; what was tried, measured and is next, with the dated history of
+this model: docs/physics.md.
 """
 
 from __future__ import annotations
@@ -256,6 +251,38 @@ class SoftArmSpec:
 
     def mass(self) -> float:
         return sum(self.segment(i)[1] for i in range(self.segments))
+
+
+# The arm identified from the platform's own recordings (issue 34; docs/physics.md,
+# "Identifying the arm"): tools/identify_arm.py --trials 300 --workers 2 --seed 0 (study
+# "arm-push_red-stack_two-seed0", best of 300 trials, #297, objective 0.485; BENCHMARKS.md),
+# its calibration push_red's and stack_two's demonstrations replayed untransported. It pulls
+# as push_red did (the red on the goal, 22 mm from its centre) and, on what the study did not
+# see, 12 of push_red's 15 recorded trials transported with the paper's settings; it lifts
+# nothing (stack_two's cup dragged 117 mm, not lifted). Not yet the rig's arm: the tasks'
+# scripted demonstrations (tasks/*.toml [sim] steps) lay issue 15's arm on the table, and
+# have to be revised to grasp beside the object as the recordings do before it can be.
+# The study's values to six digits; the replay's other unknowns (the pulley's radius, the
+# cables' friction in their channels, the rubber's on plastic, stack_two's cups) are in
+# sim/replay.py's IDENTIFIED.
+IDENTIFIED_ARM = SoftArmSpec(
+    e_pa=98364.19,
+    spine_d_m=0.00509498,
+    spine_tip_d_m=0.00211003,
+    spine_end=0.846491,
+    liners=2,
+    guides=16,
+    guide_fill=0.822952,
+    channel_offset=0.656661,
+    channel_taper=0.619607,
+    routing="paper",
+    ventral_deg=217.4211,
+    twist_base_deg=155.9695,
+    twist_cross=0.157411,
+    twist_span=0.0625748,
+    twist_hand=1,
+    case_m=0.0769867,
+)
 
 
 @dataclass

@@ -34,7 +34,7 @@ import numpy as np
 from boardsim import servos as servosim
 
 from .coupling import PhysicsBus
-from .physics import CylinderSpec, MarkerSpec, PhysicsWorld, SoftArmSpec, WorldSpec
+from .physics import IDENTIFIED_ARM, CylinderSpec, MarkerSpec, PhysicsWorld, SoftArmSpec, WorldSpec
 
 TCP_M = 0.28  # the tool point along the flange's axis (platform.md)
 RATE_HZ = 20.0  # the recordings' rate (their README: 20 Hz keeps their steps within the Panda's speed)
@@ -130,6 +130,25 @@ class Params:
     scene: dict[str, float] = field(default_factory=dict)  # SCENE_UNKNOWNS' keys
 
 
+# What the identification settled beyond the arm (physics.IDENTIFIED_ARM names the study): a
+# replay's defaults
+IDENTIFIED = Params(
+    arm=IDENTIFIED_ARM,
+    channel_mu=0.133902,
+    pulley_radius_m=0.00527076,
+    rubber_friction=0.651822,
+    scene={
+        "stack_two.table_z": -0.0683899,
+        "stack_two.large_d": 0.0956066,
+        "stack_two.small_d": 0.0505913,
+        "stack_two.large_kg": 0.0432294,
+    },
+)
+# issue 15's arm, the physics rig's until the tasks grasp as the recordings do
+ISSUE15 = Params()
+ARMS = {"identified": IDENTIFIED, "issue15": ISSUE15}
+
+
 @dataclass
 class ObjectReport:
     name: str
@@ -180,6 +199,26 @@ def load(seed_dir: str, task: str) -> tuple[dict[str, np.ndarray], dict]:
     with open(os.path.join(seed_dir, task, "keypoints.json")) as f:
         kp = json.load(f)
     return demo, kp
+
+
+def transported(
+    seed_dir: str, task: str, target: str, demo: dict[str, np.ndarray], kp: dict
+) -> tuple[dict[str, np.ndarray], dict]:
+    """The recording transported to one of its trials (the paper's settings), and that trial's
+    keypoints in the place of the source's: what `replay(target=...)` replays."""
+    from ..transport import Options, load_demo, load_keypoints, transport
+
+    folder = os.path.join(seed_dir, task)
+    trials = {t["trial"]: t["keypoints"] for t in kp.get("targets", [])}
+    if target not in trials:
+        raise ValueError(f"{task} has no trial {target!r}: its trials are {', '.join(sorted(trials)) or 'none'}")
+    src = load_keypoints(os.path.join(folder, "keypoints.json"), source=True)
+    d = load_demo(os.path.join(folder, "demo.npz"), src, rate=RATE_HZ)
+    res = transport(d, load_keypoints(os.path.join(folder, "keypoints.json"), trial=target), Options())
+    out = dict(demo)
+    out["position_m"] = np.asarray(res.demo_pos, dtype=float)
+    out["orientation_wxyz"] = np.asarray(res.demo_quat, dtype=float)[:, [3, 0, 1, 2]]
+    return out, {"source_keypoints": trials[target]}
 
 
 def world_of(scene: Scene, keypoints: dict, params: Params) -> tuple[WorldSpec, float]:
@@ -264,14 +303,21 @@ def replay(
     record=None,
     max_s: float | None = None,
     early_stop: bool = False,
+    target: str | None = None,
 ) -> Report:
     """Replay one seed demonstration on the physics; `record(t_s, world, bus)` is called every
     RECORD_S of it (to write a recording). With `early_stop` (an identification's many
     trials) a grasping replay ends where the recording has risen EARLY_STOP_RISE_M with its
-    object left on the table."""
-    params = params or Params()
+    object left on the table. With `target` (one of the recording's trials, "target_3") the
+    demonstration is first transported to that trial's keypoints with the paper's settings
+    (transport.Options()'s defaults: a translation, the offsets kept in the world frame) and
+    the objects stand where the platform's camera saw them in that trial: the recorded trials
+    as the platform ran them, on the physics."""
+    params = params or IDENTIFIED
     scene = SCENES[task]
     demo, kp = load(seed_dir, task)
+    if target is not None:
+        demo, kp = transported(seed_dir, task, target, demo, kp)
     spec, table = world_of(scene, kp, params)
     w = PhysicsWorld(spec)
     if params.channel_mu > 0:
@@ -481,7 +527,7 @@ def current_mismatch(rep: Report) -> float:
     return float(np.mean(np.abs(rec[:k][loaded] - mod[:k][loaded]))) / CURRENT_LIMIT
 
 
-def write_recording(seed_dir: str, task: str, path: str, params: Params | None = None) -> Report:
+def write_recording(seed_dir: str, task: str, path: str, params: Params | None = None, target: str | None = None) -> Report:
     """Replay and record: the commanded tool point (/tool/target) and the flange's tool point
     as the physics has it (/tool/pose), the cables' pulled lengths and tensions
     (/tendon/state), each object's pose in the simulated world (/sim/objects/<name>: its
@@ -492,7 +538,12 @@ def write_recording(seed_dir: str, task: str, path: str, params: Params | None =
     rec = Recorder(
         path,
         {
-            "hybridctl": {"rig": "seed replay on the physics", "task": task, "recording": os.path.join(task, "demo.npz")},
+            "hybridctl": {
+                "rig": "seed replay on the physics",
+                "task": task,
+                "recording": os.path.join(task, "demo.npz"),
+                "trial": target or "source",
+            },
             "ground_truth": {
                 "topics": "/sim/objects/<name> (geometry_msgs/PoseStamped, each object's body pose in panda_link0)",
                 "source": "the simulated world (MuJoCo, sim/physics.py): where it has the objects, not what a sensor saw",
@@ -517,7 +568,7 @@ def write_recording(seed_dir: str, task: str, path: str, params: Params | None =
             rec.pose(t_ns, w.data.xpos[b], [qo[1], qo[2], qo[3], qo[0]], topic=GROUND_TRUTH + o.name)
 
     try:
-        rep = replay(seed_dir, task, params, record=record)
+        rep = replay(seed_dir, task, params, record=record, target=target)
         rec.event(
             epoch + int(rep.sim_s * 1e9), source="sim", event="outcome", ok=rep.ok, reason=rep.verdict, summary=rep.summary()
         )
