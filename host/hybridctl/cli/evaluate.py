@@ -169,12 +169,14 @@ def replay_cmd(data_dir, tasks, out_dir, trials, arm, workers, as_json):
         raise click.UsageError(f"no replay scene for {', '.join(unknown)}; known: {', '.join(R.SCENES)}")
     jobs: list[tuple[str, str, str | None, str | None]] = []
     for t in names:
-        recorded = [k["trial"] for k in R.load(data_dir, t)[1].get("targets", [])]
+        recorded: list[str] = [str(k["trial"]) for k in R.load(data_dir, t)[1].get("targets", [])]
+        chosen: list[str | None]
         if trials in ("source", "all"):
-            chosen = [None] + (recorded if trials == "all" else [])
+            chosen = [None, *(recorded if trials == "all" else [])]
         else:
-            chosen = [v.strip() for v in trials.split(",") if v.strip()]
-            missing = [v for v in chosen if v not in recorded]
+            named = [v.strip() for v in trials.split(",") if v.strip()]
+            missing = [v for v in named if v not in recorded]
+            chosen = list(named)
             if missing:
                 raise click.UsageError(f"{t} has no trial {', '.join(missing)}; its trials: {', '.join(recorded) or 'none'}")
         for c in chosen:
