@@ -20,11 +20,19 @@ PACKAGES = {
     "protocol": os.path.join(ROOT, "protocol"),
 }
 # who may import the simulated world: the rig factory (the registry), the demo, the evaluation
-SIM_IMPORTERS = ("hybridctl.devices", "hybridctl.demo", "hybridctl.eval")
+# (and its command line's replay of the recordings in the physics)
+SIM_IMPORTERS = ("hybridctl.devices", "hybridctl.demo", "hybridctl.eval", "hybridctl.cli.evaluate")
 # host modules that may import the firmware or its fakes: to run them, or their control
 # tables; the physics rig's servo bus (its simulated servos wind the physics' tendons); the
-# lockstep simulation (it runs the emulated board one period at a time on its stepped clock)
-FIRMWARE_IMPORTERS = ("hybridctl.emulator", "hybridctl.servo_tools", "hybridctl.sim.coupling", "hybridctl.sim.lockstep")
+# lockstep simulation (it runs the emulated board one period at a time on its stepped clock);
+# the replays (the recordings' servos, their control tables, as the physics' winders)
+FIRMWARE_IMPORTERS = (
+    "hybridctl.emulator",
+    "hybridctl.servo_tools",
+    "hybridctl.sim.coupling",
+    "hybridctl.sim.lockstep",
+    "hybridctl.sim.replay",
+)
 
 
 def _modules() -> dict[str, str]:

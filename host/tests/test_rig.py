@@ -254,6 +254,9 @@ def test_the_camera_stream_records_a_tag_off_the_table():
         def detection_worker(self):
             return None  # detect in the stream's thread
 
+        def ground_truth(self):
+            return None  # a kinematic world: no objects' truth to record
+
     class Rec:
         def __init__(self):
             self.seen: list[int] = []

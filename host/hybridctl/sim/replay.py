@@ -33,6 +33,9 @@ import numpy as np
 
 from boardsim import servos as servosim
 
+from ..recording import Recorder
+from ..session import GROUND_TRUTH
+from ..transport import Options, load_demo, load_keypoints, transport
 from .coupling import PhysicsBus
 from .physics import IDENTIFIED_ARM, CylinderSpec, MarkerSpec, PhysicsWorld, SoftArmSpec, WorldSpec
 
@@ -206,8 +209,6 @@ def transported(
 ) -> tuple[dict[str, np.ndarray], dict]:
     """The recording transported to one of its trials (the paper's settings), and that trial's
     keypoints in the place of the source's: what `replay(target=...)` replays."""
-    from ..transport import Options, load_demo, load_keypoints, transport
-
     folder = os.path.join(seed_dir, task)
     trials = {t["trial"]: t["keypoints"] for t in kp.get("targets", [])}
     if target not in trials:
@@ -532,9 +533,6 @@ def write_recording(seed_dir: str, task: str, path: str, params: Params | None =
     as the physics has it (/tool/pose), the cables' pulled lengths and tensions
     (/tendon/state), each object's pose in the simulated world (/sim/objects/<name>: its
     ground truth) every 20 ms, and the verdict on /events; MCAP as every recording here."""
-    from ..recording import Recorder
-    from ..session import GROUND_TRUTH
-
     rec = Recorder(
         path,
         {
