@@ -4,6 +4,7 @@ and check what must hold in every case.
     .venv/bin/python tools/chaos.py                 # every case (make chaos), ~20 minutes
     .venv/bin/python tools/chaos.py --cases quick   # the selection make test runs
     .venv/bin/python tools/chaos.py --cases host-stop-150-run,noise --seed 3
+    .venv/bin/python tools/chaos.py --cases host-stop-150-run,board-stop-500-run --share-teach
 
 Each case is one teach and one run of the stacking task on the simulated rig (the firmware
 under MicroPython), in a child process, while this process applies the fault:
@@ -31,6 +32,10 @@ longer one, or a stalled board, ends with the arm holding, the board out of RUN,
 that says what stalled, and complete recordings. The exit code is 1 if any case breaks it.
 A case's recordings (demo.mcap, run.mcap in a temporary folder) are removed when it holds
 and kept, their folder printed on its row, when it breaks; --keep keeps every case's.
+With --share-teach (the quick selection's default) the cases whose fault falls in the run
+alone (host-stop-*-run, host-stop-*-stream, board-stop-*-run) run the first such case's
+demonstration instead of teaching their own, unfaulted, again: the same child, the same
+seed, one teach less per case (their rows show that teach's figures, "shared").
 """
 
 from __future__ import annotations
@@ -105,12 +110,16 @@ def child(spec: dict) -> None:
             assert rig.emulator.command("noise %g %g" % tuple(spec["noise"])) == "ok"
         _say(phase="ready", board_pid=rig.emulator.board_pid)
         demo_path = os.path.join(out, "demo.mcap")
-        _say(phase="teach", t=time.time())
-        try:  # teach's status line comes every 25 recorded steps: the demonstration has begun
-            tr = teach(rig, demo_path, rig.demonstrator(), status=_announce_once("teaching"))
-            res["teach"] = {"ok": True, "overruns": tr.loop.overruns, "gap_ms": tr.loop.period_ms["max"]}
-        except ended as e:
-            res["teach"] = {"ok": False, "ended": f"{type(e).__name__}: {e}"}
+        if spec.get("teach_from"):  # another case's unfaulted teach (--share-teach)
+            shutil.copy(spec["teach_from"]["path"], demo_path)
+            res["teach"] = {**spec["teach_from"]["teach"], "shared": True}
+        else:
+            _say(phase="teach", t=time.time())
+            try:  # teach's status line comes every 25 recorded steps: the demonstration has begun
+                tr = teach(rig, demo_path, rig.demonstrator(), status=_announce_once("teaching"))
+                res["teach"] = {"ok": True, "overruns": tr.loop.overruns, "gap_ms": tr.loop.period_ms["max"]}
+            except ended as e:
+                res["teach"] = {"ok": False, "ended": f"{type(e).__name__}: {e}"}
         if res["teach"]["ok"]:
             rig.set_scene(random_scene(task, np.random.default_rng(spec["seed"])))
             _say(phase="run", t=time.time())
@@ -229,12 +238,21 @@ def readable(path: str) -> str:
 # ---- one case ------------------------------------------------------------------------------------
 
 
-def run_case(name: str, seed: int, timeout_s: float = 240.0, keep: bool = False) -> dict:
+def run_case(
+    name: str,
+    seed: int,
+    timeout_s: float = 240.0,
+    keep: bool = False,
+    teach_from: dict | None = None,
+    save_teach: str | None = None,
+) -> dict:
     """One case; its recordings (in the row's "out") are removed when it holds, unless keep,
-    and kept when it breaks."""
+    and kept when it breaks. teach_from ({"path": a demo.mcap, "teach": its row's teach}):
+    run that demonstration instead of teaching; save_teach: copy this case's demonstration
+    there before its recordings go."""
     rng = random.Random(f"{name}-{seed}")
     out = tempfile.mkdtemp(prefix=f"chaos-{name}-")
-    spec = {"out": out, "seed": seed, "noise": [1e-4, 0.02] if name == "noise" else None}
+    spec = {"out": out, "seed": seed, "noise": [1e-4, 0.02] if name == "noise" else None, "teach_from": teach_from}
     load: list[subprocess.Popen] = []
     if name == "cpu2":
         load = start_load("cpu", 2)
@@ -292,6 +310,8 @@ def run_case(name: str, seed: int, timeout_s: float = 240.0, keep: bool = False)
     row["cmd"] = commanded_extremes(run_path, faults[0] if in_run else None) if row["run_rec"] == "whole" else {}
     row["violations"] = verdict(row)
     row["out"], row["kept"] = out, bool(row["violations"]) or keep
+    if save_teach and row["demo_rec"] == "whole" and (row.get("teach") or {}).get("ok"):
+        shutil.copy(os.path.join(out, "demo.mcap"), save_teach)
     if not row["kept"]:
         shutil.rmtree(out, ignore_errors=True)
     return row
@@ -332,9 +352,11 @@ def fmt(row: dict) -> str:
     def part(p):
         if not p:
             return "-"
-        return "completed" if p["ok"] else "ended: " + p["ended"][:70]
+        return ("shared" if p.get("shared") else "completed") if p["ok"] else "ended: " + p["ended"][:70]
 
     t, r = row.get("teach") or {}, row.get("run") or {}
+    if t.get("shared"):
+        t = {**t, "ok": True}
     lost = f"{t.get('overruns', '-')}/{r.get('overruns', '-')}"
     gap = f"{t.get('gap_ms', 0):.0f}/{r.get('gap_ms', 0):.0f}"
     cmd = row.get("cmd") or {}
@@ -354,6 +376,11 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", help="write the rows here too")
     ap.add_argument("--keep", action="store_true", help="keep every case's recordings (a broken case's are always kept)")
+    ap.add_argument(
+        "--share-teach",
+        action="store_true",
+        help="the cases faulted in the run alone run one teach's demonstration (on with --cases quick)",
+    )
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -366,11 +393,24 @@ def main() -> int:
     print(
         f"{'case':<20} {'lost t/r':>9} {'gap ms t/r':>11}  outcome, end state, recordings, max commanded v m/s / a m/s2 / j m/s3 after the fault"
     )
+    share = args.share_teach or args.cases == "quick"
+    shared_dir = tempfile.mkdtemp(prefix="chaos-teach-")
+    shared: dict | None = None
     rows = []
-    for n in names:
-        row = run_case(n, args.seed, keep=args.keep)
-        rows.append(row)
-        print(fmt(row), flush=True)
+    try:
+        for n in names:
+            in_run = n.startswith("board-stop-") or (n.startswith("host-stop-") and n.endswith(("-run", "-stream")))
+            if share and in_run:
+                path = os.path.join(shared_dir, "demo.mcap")
+                row = run_case(n, args.seed, keep=args.keep, teach_from=shared, save_teach=None if shared else path)
+                if shared is None and os.path.exists(path):
+                    shared = {"path": path, "teach": row["teach"]}
+            else:
+                row = run_case(n, args.seed, keep=args.keep)
+            rows.append(row)
+            print(fmt(row), flush=True)
+    finally:
+        shutil.rmtree(shared_dir, ignore_errors=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

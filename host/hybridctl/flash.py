@@ -74,16 +74,20 @@ def flash(port: str, dry_run: bool = False, echo=print) -> None:
 
 
 def verify(port: str, timeout: float = 8.0, flashed: bool = True):
-    """HELLO after the reset: firmware version, protocol version and schema hash."""
-    deadline = time.monotonic() + timeout
+    """HELLO after the reset: firmware version, protocol version and schema hash. After a
+    flash the board resets and its port comes back: asked again for `timeout` seconds. Not
+    flashed (--verify-only), nothing resets: one try, so a wrong path is said at once."""
+    deadline = time.monotonic() + (timeout if flashed else 0.0)
     last: Exception | None = None
-    while time.monotonic() < deadline:
+    while True:
         try:
             with BoardClient(SerialLink(port)) as b:
                 return b.connect(timeout=2.0)
         except (LinkError, BoardError) as e:
             last = e
-            time.sleep(0.5)
+        if time.monotonic() >= deadline:
+            break
+        time.sleep(0.5)
     if not flashed:
         raise FlashError(
             f"no board answered HELLO on {port} (nothing was flashed): {str(last).rstrip('.')}. Is the firmware on it "
