@@ -29,8 +29,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
+# two workers, each test file on one of them (its taught fixtures taught once): much of the
+# suite waits on real-time loops, so two share two cores well; PYTEST_WORKERS=0 runs it in
+# one process (as `pytest` alone does)
+PYTEST_WORKERS ?= 2
 unit: $(STAMP) $(WASM)
-	$(PY) -m pytest --ignore=host/tests/test_fr3_sim.py
+	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --ignore=host/tests/test_fr3_sim.py
 
 # the FR3 adapter against franky-sim: a large install of its own (MuJoCo, Pinocchio). If it
 # cannot install here, the tests run anyway and are reported as skipped with pip's reason.
