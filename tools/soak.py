@@ -9,9 +9,9 @@ Each run clones this repository's HEAD (the committed code, not the working tree
 so that `../shared` resolves as it does for the working copy, starts `--busy` processes
 running `python3 -c 'while True: pass'` at normal priority, runs `make TARGET` in the clone
 with its output in `<clone>/soak.log`, stops the neighbours and appends one JSON line: the
-commit, the target, the exit code, the seconds, pytest's summary line when there is one, and
-the clone's folder. A passing run's clone is removed (`--keep` keeps them); a failing one's
-is kept with its log, and its folder is printed. The clones get their own `.venv` and npm
+commit, the target, the exit code, the seconds, pytest's summary lines, the
+log's last lines and the clone's folder. A passing run's clone is removed (`--keep` keeps
+them); a failing one's is kept with its log, and its folder is printed. The clones get their own `.venv` and npm
 runtime each time (installs included in the figure), as a fresh clone would.
 
 Only the standard library: it runs before anything is installed.
@@ -33,16 +33,26 @@ BUSY = "while True: pass"
 
 
 def _summary(log: str) -> str:
-    """pytest's last "N passed ..." line in the log, or ''."""
-    found = ""
+    """pytest's "N passed ... in S s" lines in the log (unit, FR3, HIL), joined, or ''."""
+    found = []
     try:
         with open(log, errors="replace") as f:
             for line in f:
                 if re.search(r"\d+ (passed|failed)", line) and " in " in line:
-                    found = line.strip().strip("=").strip()
+                    found.append(line.strip().strip("=").strip())
     except OSError:
         pass
-    return found
+    return "; ".join(found)
+
+
+def _tail(log: str, n: int) -> list[str]:
+    """The log's last n non-blank lines (a demo's table, a suite's last report)."""
+    try:
+        with open(log, errors="replace") as f:
+            lines = [ln.rstrip() for ln in f if ln.strip()]
+    except OSError:
+        return []
+    return lines[-n:]
 
 
 def run_once(target: str, busy: int, index: int, keep: bool, timeout_s: float) -> dict:
@@ -72,6 +82,7 @@ def run_once(target: str, busy: int, index: int, keep: bool, timeout_s: float) -
         "rc": rc,
         "seconds": round(secs, 1),
         "pytest": _summary(log),
+        "tail": _tail(log, 8),
         "when": time.strftime("%Y-%m-%d %H:%M:%S"),
         "clone": clone,
     }

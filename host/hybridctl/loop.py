@@ -8,7 +8,7 @@ Where the system permits it, the loop's thread runs under SCHED_FIFO while the l
 (as libfranka's own control thread does; a Franka workstation grants real-time priority
 to its users through /etc/security/limits.conf). The loop sleeps most of each period, so
 it takes little from the other threads, and when it wakes it does not wait for the
-scheduler to preempt other work (BENCHMARKS.md, bench_rig, has what that wait costs).
+scheduler to preempt other work (docs/benchmarks-history.md, bench_rig, has what that wait costs).
 Where the priority is not permitted the loop runs at normal priority and its report says
 so. HYBRIDCTL_RT_PRIORITY=0 turns it off; any other value is the FIFO priority (default 10).
 """

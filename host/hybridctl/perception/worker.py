@@ -2,7 +2,7 @@
 
 The camera stream runs beside the 50 Hz teach and run loops. Its CPU work (detection, and
 on the simulated rig rendering) in a thread of the same process would delay the loops'
-wake-ups (BENCHMARKS.md, bench_rig); in a child process it does not take the interpreter
+wake-ups (docs/benchmarks-history.md, bench_rig); in a child process it does not take the interpreter
 lock, and the loops' real-time priority (or, where that is not permitted, the child's
 nice 10) keeps it from delaying them.
 The child detects with a TagTracker (crops around the tags' last corners): its jobs are
@@ -69,7 +69,7 @@ def _priority_for_detection():
     normal process the moment they wake, so the child keeps normal priority and gets its
     fair share of a busy machine (at nice 10 beside two busy processes it got a twentieth:
     0.7 frames/s and a teach that started seconds late). Where they cannot, it runs at
-    nice 10, so that its work does not delay their wake-ups (BENCHMARKS.md, bench_rig)."""
+    nice 10, so that its work does not delay their wake-ups (docs/benchmarks-history.md, bench_rig)."""
     return None if realtime_permitted() else _low_priority
 
 

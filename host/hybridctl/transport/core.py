@@ -90,7 +90,7 @@ class Demo:
 class Options:
     # the defaults are the method as the platform's authors ran it (a translation, offsets
     # kept in the world frame): `hybridctl eval` found them the more accurate at the
-    # contacts and the less often refused (README, "Evaluate"; BENCHMARKS.md, eval)
+    # contacts and the less often refused (README, "Evaluate"; docs/benchmarks-history.md, eval)
     linear: LinearMode = "translation"
     keep_z: bool = True  # objects stay on the table: no vertical re-targeting (see retarget)
     # how the offset s_i - s~_i is carried to the target: unchanged ("world", the paper),
