@@ -111,3 +111,17 @@ def test_the_joint_walls_hold_a_joint_off_its_limit():
     m = sim.follow(t, np.tile(p, (len(t), 1)), np.tile(goal, (len(t), 1)), q0)
     assert m.q[:, 6].max() < M.PANDA.q_max[6]
     assert m.q[-1, 6] > M.PANDA.q_max[6] - D.WALL_WIDTH_RAD[6] - 0.02  # in its wall zone
+
+
+@pytest.mark.parametrize("a", [1.0, 0.5, 1.0 - math.exp(-0.002 / 0.02), 1.0 - math.exp(-0.001 / 0.02), 1e-3])
+@pytest.mark.parametrize("n", [1, 2, 255, 256, 257, 20_011])
+def test_the_target_filter_is_the_exponential_average_scipy_computes(a, n):
+    # the Panda adapter's target filter, in numpy (importing scipy.signal cost the run a
+    # second before its first motion), against scipy's own recursion
+    from scipy.signal import lfilter
+
+    x = np.cumsum(np.random.default_rng(n).normal(size=(n, 7)), axis=0)
+    ref = lfilter([a], [1.0, a - 1.0], x - x[0], axis=0) + x[0]
+    got = D.exp_average(x, a)
+    assert got.shape == x.shape
+    assert np.abs(got - ref).max() <= 1e-12 * max(1.0, np.abs(x).max())

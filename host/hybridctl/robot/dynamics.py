@@ -226,6 +226,30 @@ class Motion:
         return self.law.k_trans * np.linalg.norm(self.error, axis=1)
 
 
+def exp_average(x: np.ndarray, a: float, block: int = 256) -> np.ndarray:
+    """The exponential average y[n] = y[n-1] + a (x[n] - y[n-1]) along axis 0, from y = x[0]
+    (scipy.signal.lfilter([a], [1, a - 1]) on x - x[0], plus x[0]; tests/test_dynamics.py
+    holds the two together). In numpy, because importing scipy.signal costs a second and it
+    fell in the run's time to first motion: a block of samples at a time, within which
+    y[j] = r^(j+1) y_in + a r^j cumsum(r^-i x[i]) with r = 1 - a; the block is kept short
+    enough that r^-block stays under e^30 (each term's rounding is then relative to its own
+    sample, as in the recursion)."""
+    x = np.asarray(x, dtype=float)
+    r = 1.0 - a
+    if len(x) == 0 or r <= 0.0:
+        return x.copy()
+    n = len(x)
+    block = max(1, min(block, n, int(30.0 / -math.log(r)) if r < 1.0 else n))
+    xs = np.concatenate([x, np.repeat(x[-1:], (-n) % block, axis=0)]) - x[0]
+    xb = xs.reshape(-1, block, *x.shape[1:])
+    rj = (r ** np.arange(block, dtype=float)).reshape((block,) + (1,) * (x.ndim - 1))
+    y = a * rj * np.cumsum(xb / rj, axis=1)  # each block from a zero state
+    decay = r * rj  # how the state entering a block carries through it
+    for b in range(1, len(y)):
+        y[b] += decay * y[b - 1, -1]
+    return y.reshape(xs.shape)[:n] + x[0]
+
+
 def _wxyz(q_xyzw: np.ndarray) -> np.ndarray:
     return np.asarray(q_xyzw, dtype=float)[..., [3, 0, 1, 2]]
 
@@ -315,10 +339,7 @@ class ImpedanceArm:
         else:
             out = np.hstack([pos[k], quat_wxyz[k]])
         if self.law.filter_s > 0:
-            from scipy.signal import lfilter
-
-            a = 1.0 - math.exp(-self.step_s / self.law.filter_s)
-            out = lfilter([a], [1.0, a - 1.0], out - out[0], axis=0) + out[0]
+            out = exp_average(out, 1.0 - math.exp(-self.step_s / self.law.filter_s))
         out[:, 3:] /= np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
         return out
 
