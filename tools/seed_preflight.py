@@ -28,6 +28,7 @@ sys.path.insert(0, os.path.join(ROOT, "host"))
 from hybridctl.demos import load_demo  # noqa: E402
 from hybridctl.robot.model import ARMS  # noqa: E402
 from hybridctl.transport import Options, TransportError, load_keypoints, preflight, transport  # noqa: E402
+from hybridctl.transport.io import SEED_TRANSPORT  # noqa: E402
 
 SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
 
@@ -35,7 +36,13 @@ SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--linear", default="translation", choices=["auto", "rotation", "yaw", "translation"])
-    ap.add_argument("--offset-frame", default="world", choices=["world", "linear", "tag"])
+    ap.add_argument(
+        "--offset-frame",
+        default=None,
+        choices=["world", "linear", "tag"],
+        help="the keypoint offsets' frame for every recording (default: each recording's, transport/io.py SEED_TRANSPORT: "
+        "walls_red's in its tags' frames, the others' in the world frame)",
+    )
     ap.add_argument("--orientation", default="jacobian", choices=["jacobian", "rigid"])
     ap.add_argument("--tcp", type=float, default=0.28, help="tool point along the flange's z (m)")
     ap.add_argument("--arm", default="panda", choices=sorted(ARMS))
@@ -57,7 +64,7 @@ def main() -> int:
             total += 1
             opts = Options(
                 linear=a.linear,
-                offset_frame=a.offset_frame,
+                offset_frame=a.offset_frame or SEED_TRANSPORT.get(task, {}).get("offset_frame", "world"),
                 orientation=a.orientation,
                 speed=a.dynamic_speed if task == "dynamic_grasp" else 1.0,
             )
@@ -81,7 +88,8 @@ def main() -> int:
                 print(f"{task} {trial['trial']}: " + "; ".join(f.message for f in rep.failures))
     print(
         f"\n{refused} of {total} trials refused ({ctl.describe()}, tool point {a.tcp} m, {a.rate:g} Hz, "
-        f"linear {a.linear}, offsets {a.offset_frame}, orientation {a.orientation}); by check: {dict(why)}"
+        f"linear {a.linear}, offsets {a.offset_frame or 'per recording: ' + str(SEED_TRANSPORT) + ', else world'}, "
+        f"orientation {a.orientation}); by check: {dict(why)}"
     )
     print("largest over all trials: " + ", ".join(f"{k} {v:.2f}" for k, v in worst.items()))
     return 0

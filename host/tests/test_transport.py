@@ -25,7 +25,7 @@ from hybridctl.transport import (
     preflight,
     transport,
 )
-from hybridctl.transport.io import write_csv
+from hybridctl.transport.io import SEED_TRANSPORT, write_csv
 
 pytestmark = pytest.mark.filterwarnings("error")
 
@@ -584,10 +584,11 @@ def test_the_linear_part_alone_is_the_rigid_map_without_the_gp():
 
 # ---- preflight on the platform's own recorded trials ------------------------------------
 
-# walls_red's targets 1-3: the walls turned 42, 90 and 88 deg between their two tags. With a
-# translation alone the map folds there (at 90 deg the least-norm map through two points is
-# singular, det J = cos 90), its Jacobian orientations drive joint 5 into its wall and joint
-# 3 past its velocity limit: refused, and saying so (README, preflight)
+# walls_red's targets 1-3: the walls turned 42, 90 and 88 deg between their two tags, and their
+# tags turned with them; transport/io.py SEED_TRANSPORT keeps their offsets in the tags'
+# frames. Kept in the world frame instead, the re-targeted points stretch 3.6-7 times apart,
+# the map folds (at 90 deg the least-norm map through two points has det J = cos 90), and its
+# Jacobian orientations drive joint 5 into its wall and joint 3 past its velocity limit
 TURNED_WALLS = {("walls_red", "target_1"), ("walls_red", "target_2"), ("walls_red", "target_3")}
 
 
@@ -600,19 +601,34 @@ def _seed_trials(seed_dir):
                 yield task, trial["trial"], demo, load_keypoints(kp, trial=trial["trial"])
 
 
-def test_every_recorded_trial_the_translation_can_carry_passes_preflight(seed_dir):
-    """The authors' settings (`hybridctl transport --linear translation --rate 20`): what
-    the platform executed is not refused, but for the turned walls, each by its joints."""
-    passed, refused = 0, {}
+def test_every_recorded_trial_passes_preflight(seed_dir):
+    """The authors' settings (`hybridctl transport --linear translation --rate 20`, each
+    recording's offsets as SEED_TRANSPORT keeps them): nothing the platform executed is
+    refused."""
+    refused = {}
     for task, trial, demo, tg in _seed_trials(seed_dir):
-        rep = preflight.check(transport(demo, tg, Options(linear="translation")))
-        if rep.ok:
-            passed += 1
-        else:
-            refused[(task, trial)] = {f.check for f in rep.failures}
-    assert set(refused) == TURNED_WALLS, refused
-    assert all(checks & {"joint_acceleration", "joint_velocity", "joint_limits"} for checks in refused.values())
-    assert passed == 52
+        rep = preflight.check(transport(demo, tg, Options(linear="translation", **SEED_TRANSPORT.get(task, {}))))
+        if not rep.ok:
+            refused[(task, trial)] = rep.summary()
+    assert not refused, refused
+
+
+def test_the_turned_walls_with_their_offsets_kept_in_the_world_frame_fold_and_are_refused_by_the_joints(seed_dir):
+    """What keeping the walls' offsets in the world frame does: the map folds (the transport
+    says so, and how to turn them), and the arm's joints refuse it; the other recordings'
+    objects are round, and their offsets are the world frame's already."""
+    assert set(SEED_TRANSPORT) == {"walls_red"}
+    for task, trial, demo, tg in _seed_trials(seed_dir):
+        if task != "walls_red":
+            continue
+        res = transport(demo, tg, Options(linear="translation", offset_frame="world"))
+        rep = preflight.check(res)
+        if (task, trial) not in TURNED_WALLS:
+            assert rep.ok, rep.summary()
+            continue
+        assert not rep.ok and {f.check for f in rep.failures} & {"joint_acceleration", "joint_velocity", "joint_limits"}
+        if res.det_min <= 0:
+            assert any("offset_frame = tag" in n for n in res.notes), res.notes
 
 
 def test_the_recorded_stacking_sunk_into_its_table_or_run_four_times_as_fast_is_refused(seed_dir):
@@ -626,3 +642,14 @@ def test_the_recorded_stacking_sunk_into_its_table_or_run_four_times_as_fast_is_
     assert "joint_velocity" in {f.check for f in fast.failures}, fast.summary()
     s = fast.suggested_speed()
     assert s is not None and s < 4.0
+
+
+@pytest.mark.parametrize("w", [1, 2, 3, 124, 125, 126])
+@pytest.mark.parametrize("n", [1, 7, 125, 3001])
+def test_the_force_checks_running_minimum_is_scipys(w, n):
+    # preflight's steady-force window, in numpy (importing scipy.ndimage fell in the run's
+    # time to first motion), against scipy's own filter
+    from scipy.ndimage import minimum_filter1d
+
+    x = np.random.default_rng(n * 1000 + w).normal(size=n)
+    assert np.array_equal(preflight.running_min(x, w), minimum_filter1d(x, w, mode="nearest"))

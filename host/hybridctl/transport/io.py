@@ -31,6 +31,17 @@ DEFAULT_PULLEY_RADIUS_M = 0.01
 SEED_TICK_SIGN = -1.0
 
 
+# How each of the platform's recordings is transported where the authors' settings (a
+# translation for the linear part, the offsets kept) leave the offsets' frame to the objects.
+# walls_red's walls are oriented objects and its tags turned with them: in targets 1-3 tag 14
+# turned 48, 89 and 89 deg about the vertical and the line between the two tags 43, 91 and 89,
+# so the reach-in offset is kept in the tags' frames ("tag"), as the narrow task turns it with
+# its walls; kept in the world frame, the re-targeted points stretch 3.6-7 times apart and the
+# map folds (docs/preflight.md). The round objects (the cups, the red cylinder) keep theirs in
+# the world frame: their tags' turns mean nothing to the task.
+SEED_TRANSPORT: dict[str, dict[str, str]] = {"walls_red": {"offset_frame": "tag"}}
+
+
 def _numbers(v: Any, n: int) -> np.ndarray | None:
     """v as n finite numbers (JSON numbers, not strings or booleans), or None."""
     if not isinstance(v, list) or len(v) != n or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):

@@ -384,6 +384,18 @@ def _wall_torque(arm: ArmModel, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
     return hi + lo
 
 
+def running_min(x: np.ndarray, w: int) -> np.ndarray:
+    """The minimum of x over a window of w samples centred on each (the window's extra
+    sample on the left for an even w, the ends padded with the end values): scipy.ndimage's
+    minimum_filter1d(x, w, mode="nearest"), in numpy, because importing scipy.ndimage fell in
+    the run's time to first motion (tests/test_transport.py holds the two together)."""
+    x = np.asarray(x, dtype=float)
+    if len(x) == 0 or w <= 1:
+        return x.copy()
+    padded = np.pad(x, (w // 2, w - 1 - w // 2), mode="edge")
+    return np.lib.stride_tricks.sliding_window_view(padded, w).min(axis=1)
+
+
 def _force_and_table(rep, res, m, sim, ctl, lim, table, from_scene, at, start_miss) -> None:
     """The steady force of a target the arm is held short of (beyond its reach), and the
     table: target keypoints below it, the rigid tool pressed into it."""
@@ -393,9 +405,7 @@ def _force_and_table(rep, res, m, sim, ctl, lim, table, from_scene, at, start_mi
     # it is), its minimum over HOLD_S (an acceleration's inertial share passes within it)
     v_arm = np.vstack([np.zeros((1, 3)), np.diff(m.pos, axis=0) / m.step_s])
     unexplained = np.linalg.norm(K * m.error - m.law.d_trans * v_arm, axis=1)
-    from scipy.ndimage import minimum_filter1d
-
-    f = minimum_filter1d(unexplained, max(1, int(round(HOLD_S / m.step_s))), mode="nearest")
+    f = running_min(unexplained, max(1, int(round(HOLD_S / m.step_s))))
     k = int(np.argmax(f))
     i, ti = at(float(m.t[k]))
     lag = np.linalg.norm(m.error, axis=1)
