@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
-        [--out identify.json] [--study DIR]
+        [--out identify.json] [--study DIR] [--free NAME,NAME]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -13,7 +13,9 @@ were loaded (replay.current_mismatch: the tension the real cables carried). Tria
 batches of `--workers` processes, asked and told in order, so that a seed gives the same
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
-At the end: the best parameters and their objective, each calibration and validation replay's
+With --free only the parameters named are searched, from the first study's best and the
+others held at its values (FIRST_STUDY: a second study over what the first left loose). At
+the end: the best parameters and their objective, each calibration and validation replay's
 report, and how far each parameter can move (MARGIN_STEPS of its range, each way) before a
 calibration replay that succeeds stops succeeding: what holds only on a knife's edge is not
 a model.
@@ -92,7 +94,15 @@ PARAMETERS = [
         "the cables' friction in their channels: 0.04-0.1 PTFE on steel, 0.3-0.5 braid on silicone (handbooks)",
     ),
     ("rubber_friction", 0.6, 1.5, "float", "silicone rubber on plastic: 0.8-1.2 (handbooks), widened"),
-    ("stack_two.table_z", -0.08, -0.02, "float", "stack_two's table: both its tags are on cups (tops at 0.028, 0.040 m)"),
+    (
+        "stack_two.table_z",
+        -0.055,
+        -0.015,
+        "float",
+        "stack_two's table (both its tags are on cups, tops at 0.028 and 0.040 m): within 6 mm of the tables the other"
+        " recordings saw, -0.046 (heat_map_skill's goal tag), -0.049 (dynamic_grasp: its cylinder's tag less the"
+        " cylinder's 64 mm) and -0.021 (push_red's goal tag, the day after stack_two)",
+    ),
     ("stack_two.large_d", 0.07, 0.10, "float", "the picked cup's diameter (platform.md: the larger of two)"),
     ("stack_two.small_d", 0.05, 0.08, "float", "the bottom cup's diameter"),
     ("stack_two.large_kg", 0.02, 0.10, "float", "the picked cup's mass (platform.md: hollow, unweighted)"),
@@ -175,6 +185,53 @@ STARTS = [
 ]
 
 
+# The first study's best ("arm-push_red-stack_two-seed0", #297 of 300, objective 0.485; what
+# sim/physics.py IDENTIFIED_ARM and sim/replay.py IDENTIFIED held from 2026-12-22 to 12-23):
+# a second study (--free) holds the parameters it does not free at these, and starts from
+# them, so that it is reproducible from its seed whatever the code holds since
+FIRST_STUDY = {
+    "e_pa": 98364.19,
+    "spine_d_m": 0.00509498,
+    "spine_tip_d_m": 0.00211003,
+    "spine_end": 0.846491,
+    "liners": 2,
+    "guides": 16,
+    "guide_fill": 0.822952,
+    "channel_offset": 0.656661,
+    "channel_taper": 0.619607,
+    "ventral_deg": 217.4211,
+    "twist_base_deg": 155.9695,
+    "twist_cross": 0.157411,
+    "twist_span": 0.0625748,
+    "twist_hand": 1,
+    "case_m": 0.0769867,
+    "pulley_radius_m": 0.00527076,
+    "channel_mu": 0.133902,
+    "rubber_friction": 0.651822,
+    "stack_two.table_z": -0.0683899,
+    "stack_two.large_d": 0.0956066,
+    "stack_two.small_d": 0.0505913,
+    "stack_two.large_kg": 0.0432294,
+}
+
+
+def identified_values() -> dict:
+    """The values the code holds (sim/physics.py IDENTIFIED_ARM, sim/replay.py IDENTIFIED), by
+    the study's parameter names."""
+    from hybridctl.sim import replay as R
+
+    p = R.IDENTIFIED
+    v: dict = {k: getattr(p.arm, k) for k in ARM_FIELDS}
+    v.update(pulley_radius_m=p.pulley_radius_m, channel_mu=p.channel_mu, rubber_friction=p.rubber_friction, **p.scene)
+    return v
+
+
+def _within(name: str, value):
+    """A start's value brought inside its parameter's bounds (a bound narrowed since)."""
+    lo, hi, kind = next((p[1], p[2], p[3]) for p in PARAMETERS if p[0] == name)
+    return value if kind != "float" else min(max(value, lo), hi)
+
+
 def params_of(values: dict):
     from hybridctl.sim import physics as P
     from hybridctl.sim import replay as R
@@ -206,9 +263,12 @@ def evaluate(values: dict, tasks: list[str], max_s: float | None = None) -> tupl
     return total / len(tasks), out
 
 
-def suggest(trial) -> dict:
-    v = {}
+def suggest(trial, held: dict | None = None) -> dict:
+    """The trial's values: every parameter from its bounds but those `held` at a value."""
+    v = dict(held or {})
     for name, lo, hi, kind, _src in PARAMETERS:
+        if name in v:
+            continue
         if name == "liners":
             v[name] = trial.suggest_categorical(name, [0, 2])
         elif kind == "int":
@@ -227,16 +287,19 @@ def _evaluate_trial(args: tuple[dict, list[str], float | None]) -> tuple[float, 
     return value, detail, time.time() - t0
 
 
-def run_study(study, n: int, workers: int, tasks: list[str], max_s: float | None = None, quiet: bool = False) -> None:
+def run_study(
+    study, n: int, workers: int, tasks: list[str], max_s: float | None = None, quiet: bool = False, held: dict | None = None
+) -> None:
     """n trials in batches of `workers`, asked and told in order: the same seed gives the same
-    trials whatever the machine's speed (Optuna's parallel optimize does not)."""
+    trials whatever the machine's speed (Optuna's parallel optimize does not); `held`: the
+    parameters not searched, at their values."""
 
     done = 0
     pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
         while done < n:
             batch = [study.ask() for _ in range(min(workers, n - done))]
-            jobs = [(suggest(t), tasks, max_s) for t in batch]
+            jobs = [(suggest(t, held), tasks, max_s) for t in batch]
             results = pool.map(_evaluate_trial, jobs) if pool is not None else [_evaluate_trial(j) for j in jobs]
             for trial, (value, detail, secs) in zip(batch, results):
                 trial.set_user_attr("detail", detail)
@@ -314,7 +377,25 @@ def main() -> int:
     ap.add_argument("--study", default="identify-study", help="the study's folder (its journal; resumed if it exists)")
     ap.add_argument("--startup", type=int, default=40, help="random trials before TPE models the objective")
     ap.add_argument("--no-sensitivity", action="store_true")
+    ap.add_argument(
+        "--free",
+        default="",
+        help="search only these parameters (comma-separated names of PARAMETERS), from the first study's best "
+        "(FIRST_STUDY), the others held at its values. Default: search all",
+    )
     a = ap.parse_args()
+    names = [p[0] for p in PARAMETERS]
+    free = [f for f in a.free.split(",") if f]
+    unknown = [f for f in free if f not in names]
+    if unknown:
+        print(f"--free {','.join(unknown)}: no such parameter; the parameters are {', '.join(names)}")
+        return 2
+    held = {k: v for k, v in FIRST_STUDY.items() if k not in free} if free else {}
+    for k, v in held.items():
+        lo, hi = next((p[1], p[2]) for p in PARAMETERS if p[0] == k)
+        if not lo <= v <= hi:
+            print(f"{k} = {v:g} (the first study's) lies outside its bounds {lo:g}..{hi:g}: free it (--free {k})")
+            return 2
     if not os.path.isdir(SEED):
         print(f"the platform's seed recordings are not here (expected {SEED}): nothing to identify from")
         return 1
@@ -325,7 +406,7 @@ def main() -> int:
     os.makedirs(a.study, exist_ok=True)
     path = os.path.join(a.study, "journal.log")
     storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(path))
-    name = f"arm-{'-'.join(cal)}-seed{a.seed}"
+    name = f"arm-{'-'.join(cal)}-seed{a.seed}" + (f"-free-{'-'.join(free)}" if free else "")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name=name,
@@ -335,25 +416,28 @@ def main() -> int:
         sampler=optuna.samplers.TPESampler(seed=a.seed, n_startup_trials=a.startup),
     )
     if not study.trials:
-        for start in STARTS:
-            study.enqueue_trial(start)
+        # the starts (or, with --free, the first study's best) first
+        for start in STARTS if not free else [FIRST_STUDY]:
+            study.enqueue_trial({k: _within(k, v) for k, v in start.items() if k not in held}, skip_if_exists=True)
     left = a.trials - len([t for t in study.trials if t.state.is_finished()])
     t0 = time.time()
     if left > 0:
-        run_study(study, left, a.workers, cal)
+        run_study(study, left, a.workers, cal, held=held)
     study = optuna.load_study(study_name=name, storage=storage)
     best = study.best_trial
+    best_values = {**held, **best.params}
     print(f"study {name}: {len(study.trials)} trials, {time.time() - t0:.0f} s this run; best #{best.number}: {best.value:.4f}")
-    for k, v in best.params.items():
-        print(f"  {k:22s} {v:.6g}" if isinstance(v, float) else f"  {k:22s} {v}")
+    for k, v in best_values.items():
+        note = "  (held)" if k in held else ""
+        print(f"  {k:22s} {v:.6g}{note}" if isinstance(v, float) else f"  {k:22s} {v}{note}")
     for d in best.user_attrs.get("detail", {}).values():
         print(f"  calibration {d['summary']} (score {d['score']})")
     vals = {}
     for task in val:
-        s, d = evaluate(best.params, [task])
+        s, d = evaluate(best_values, [task])
         vals[task] = d[task]
         print(f"  validation  {d[task]['summary']} (score {d[task]['score']})")
-    marg = {} if a.no_sensitivity else margins(best.params, cal, a.workers)
+    marg = {} if a.no_sensitivity else margins(best_values, cal, a.workers)
     if marg:
         print("  margins: how far each parameter moves, as a share of its range, before a calibration replay")
         print(f"  that succeeds stops succeeding (down / up; steps {', '.join(f'{m:.0%}' for m in MARGIN_STEPS)};")
@@ -366,7 +450,8 @@ def main() -> int:
         "trials": len(study.trials),
         "seconds_this_run": round(time.time() - t0),
         "objective": best.value,
-        "best": best.params,
+        "best": best_values,
+        "free": free or names,
         "calibration": best.user_attrs.get("detail", {}),
         "validation": vals,
         "margins": {k: {"down": v[0], "up": v[1]} for k, v in marg.items()},

@@ -49,3 +49,31 @@ def test_a_seed_gives_the_same_study_twice(seed_dir):
         runs.append([(t.params, t.value) for t in study.trials])
     assert runs[0] == runs[1]
     assert len({str(p) for p, _v in runs[0]}) == 3  # three different trials
+
+
+def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
+    # what sim/physics.py and sim/replay.py hold is a study's best: inside the bounds the
+    # study searched (a bound narrowed by new evidence asks for a new study)
+    tool = _tool()
+    values = tool.identified_values()
+    assert set(values) == set(tool.FIRST_STUDY) == {p[0] for p in tool.PARAMETERS}
+    for name, lo, hi, kind, _src in tool.PARAMETERS:
+        if kind == "hand":
+            assert values[name] in (-1, 1), name
+        else:
+            assert lo <= values[name] <= hi, (name, values[name], lo, hi)
+
+
+def test_a_second_study_searches_only_what_it_frees(seed_dir):
+    optuna = pytest.importorskip("optuna")
+    tool = _tool()
+    if tool.SEED != seed_dir and not os.path.isdir(tool.SEED):
+        pytest.skip(f"the tool reads the recordings beside the clone ({tool.SEED})")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    free = ["ventral_deg", "stack_two.large_d"]
+    held = {k: v for k, v in tool.FIRST_STUDY.items() if k not in free}
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=1, n_startup_trials=2))
+    tool.run_study(study, 2, 1, ["push_red"], max_s=1.0, quiet=True, held=held)
+    for t in study.trials:
+        assert set(t.params) == set(free)
+        assert t.user_attrs["detail"]["push_red"]["summary"]

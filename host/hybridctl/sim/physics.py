@@ -91,7 +91,7 @@ criteria. sim/coupling.py puts the real firmware's simulated servos on the tendo
 
 The arm identified from the platform's own recordings (issue 34) is IDENTIFIED_ARM below: a
 resin core and rigid guides in the rubber, the channels between the skin's taper and the
-axis, the bending cable on the flange's -x side, a 7.7 cm case. It pulls as the recordings
+axis, the bending cable on the flange's -x side, a 9.9 cm case. It pulls as the recordings
 did and lifts nothing yet; what was tried, measured and is next, with the dated history of
 this model: docs/physics.md.
 """
@@ -254,15 +254,19 @@ class SoftArmSpec:
 
 
 # The arm identified from the platform's own recordings (issue 34; docs/physics.md,
-# "Identifying the arm"): tools/identify_arm.py --trials 300 --workers 2 --seed 0 (study
-# "arm-push_red-stack_two-seed0", best of 300 trials, #297, objective 0.485; BENCHMARKS.md),
-# its calibration push_red's and stack_two's demonstrations replayed untransported. It pulls
-# as push_red did (the red on the goal, 22 mm from its centre) and, on what the study did not
-# see, 12 of push_red's 15 recorded trials transported with the paper's settings; it lifts
-# nothing (stack_two's cup dragged 117 mm, not lifted). Not yet the rig's arm: the tasks'
+# "Identifying the arm"), its calibration push_red's and stack_two's demonstrations replayed
+# untransported, in two studies (BENCHMARKS.md): tools/identify_arm.py --trials 300 --workers
+# 2 --startup 40 --seed 0 ("arm-push_red-stack_two-seed0", #297 of 300, objective 0.485) set
+# the rubber, the core, the liners, the channels and the pulley; the same with --free
+# case_m,guides,guide_fill,twist_base_deg,twist_cross,twist_span,twist_hand,ventral_deg,
+# channel_mu,rubber_friction and stack_two's four (#90 of 300, objective 0.474; stack_two's
+# table bounded by the other recordings' tables) set the rest. It pulls as push_red did (the
+# red on the goal, 13 mm from its centre) and, on what the studies did not see, 14 of
+# push_red's 15 recorded trials transported with the paper's settings; it lifts nothing
+# (stack_two's cup hooked round 120 deg and dragged 91 mm). Not yet the rig's arm: the tasks'
 # scripted demonstrations (tasks/*.toml [sim] steps) lay issue 15's arm on the table, and
 # have to be revised to grasp beside the object as the recordings do before it can be.
-# The study's values to six digits; the replay's other unknowns (the pulley's radius, the
+# The studies' values to six digits; the replay's other unknowns (the pulley's radius, the
 # cables' friction in their channels, the rubber's on plastic, stack_two's cups) are in
 # sim/replay.py's IDENTIFIED.
 IDENTIFIED_ARM = SoftArmSpec(
@@ -272,16 +276,16 @@ IDENTIFIED_ARM = SoftArmSpec(
     spine_end=0.846491,
     liners=2,
     guides=16,
-    guide_fill=0.822952,
+    guide_fill=0.859349,
     channel_offset=0.656661,
     channel_taper=0.619607,
     routing="paper",
-    ventral_deg=217.4211,
-    twist_base_deg=155.9695,
-    twist_cross=0.157411,
-    twist_span=0.0625748,
+    ventral_deg=221.188,
+    twist_base_deg=160.501,
+    twist_cross=0.155462,
+    twist_span=0.0563001,
     twist_hand=1,
-    case_m=0.0769867,
+    case_m=0.0986877,
 )
 
 

@@ -80,7 +80,7 @@ class Scene:
 #   push_red, where the goal's tag lies on the table: its top tag 64 mm above it;
 # - stack_two's cups: the picked (larger) one and the bottom one (150 g, weighted); their
 #   diameters and the larger one's mass are not given, nor the table (both tags are on cups):
-#   SCENE_UNKNOWNS, identified with the arm;
+#   identified with the arm (tools/identify_arm.py PARAMETERS: their names and bounds);
 # - heat_map_skill: the object picked on the left (tag 14) and placed at the goal on the right
 #   (tag 0, on the table), taken as the 7 cm, 150 g cylinder of the heat map's middle.
 RED_HEIGHT_M = 0.064  # push_red: its tag 64.4 mm over the goal tag on the table
@@ -112,13 +112,6 @@ SCENES = {
         ("large", "small"),
     ),
 }
-# stack_two's unknown geometry, with the bounds an identification keeps to
-SCENE_UNKNOWNS = {
-    "stack_two.table_z": (-0.08, -0.02),  # m: the cups' tops are at 0.028 and 0.040
-    "stack_two.large_d": (0.07, 0.10),
-    "stack_two.small_d": (0.05, 0.08),
-    "stack_two.large_kg": (0.02, 0.10),
-}
 
 
 @dataclass
@@ -130,21 +123,21 @@ class Params:
     channel_mu: float = 0.0
     pulley_radius_m: float = 0.01
     rubber_friction: float = 1.0
-    scene: dict[str, float] = field(default_factory=dict)  # SCENE_UNKNOWNS' keys
+    scene: dict[str, float] = field(default_factory=dict)  # "stack_two.table_z", "stack_two.large_d", ...
 
 
-# What the identification settled beyond the arm (physics.IDENTIFIED_ARM names the study): a
+# What the identification settled beyond the arm (physics.IDENTIFIED_ARM names the studies): a
 # replay's defaults
 IDENTIFIED = Params(
     arm=IDENTIFIED_ARM,
-    channel_mu=0.133902,
+    channel_mu=0.0190766,
     pulley_radius_m=0.00527076,
-    rubber_friction=0.651822,
+    rubber_friction=0.777661,
     scene={
-        "stack_two.table_z": -0.0683899,
-        "stack_two.large_d": 0.0956066,
-        "stack_two.small_d": 0.0505913,
-        "stack_two.large_kg": 0.0432294,
+        "stack_two.table_z": -0.049717,
+        "stack_two.large_d": 0.0981657,
+        "stack_two.small_d": 0.0512444,
+        "stack_two.large_kg": 0.0518539,
     },
 )
 # issue 15's arm, the physics rig's until the tasks grasp as the recordings do
