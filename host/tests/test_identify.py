@@ -36,12 +36,18 @@ def test_every_parameter_has_bounds_a_kind_and_its_source():
         assert hasattr(arm, name) and name in names, name
 
 
-def test_a_seed_gives_the_same_study_twice(seed_dir):
+def _study_tool(seed_dir):
+    """(optuna, the tool) for a study on the recordings, or a skip saying what is missing."""
     optuna = pytest.importorskip("optuna")
     tool = _tool()
     if tool.SEED != seed_dir and not os.path.isdir(tool.SEED):
         pytest.skip(f"the tool reads the recordings beside the clone ({tool.SEED})")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna, tool
+
+
+def test_a_seed_gives_the_same_study_twice(seed_dir):
+    optuna, tool = _study_tool(seed_dir)
     runs = []
     for _ in range(2):
         study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=3, n_startup_trials=2))
@@ -65,11 +71,7 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
 
 
 def test_a_second_study_searches_only_what_it_frees(seed_dir):
-    optuna = pytest.importorskip("optuna")
-    tool = _tool()
-    if tool.SEED != seed_dir and not os.path.isdir(tool.SEED):
-        pytest.skip(f"the tool reads the recordings beside the clone ({tool.SEED})")
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna, tool = _study_tool(seed_dir)
     free = ["ventral_deg", "stack_two.large_d"]
     held = {k: v for k, v in tool.FIRST_STUDY.items() if k not in free}
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=1, n_startup_trials=2))
