@@ -334,8 +334,8 @@ def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) 
             f"the map folds over (det J <= 0) at {len(folded)} of {len(det)} samples, first at sample {folded[0]} "
             f"(t = {demo.t[folded[0]]:.2f} s), near {', '.join(near)}: orientations there are the rotation nearest to "
             "the map's Jacobian. If the targets are not swapped on purpose, check the tag ids; for round objects, "
-            "orientation = rigid; for oriented objects that turned (walls), offset_frame = tag, which turns each "
-            "keypoint's offset with its tag."
+            "orientation = rigid; for oriented objects that turned (walls), offset_frame = tag (--offset-frame tag), "
+            "which turns each keypoint's offset with its tag."
         )
     # proj_SO(3)(F R) = proj_SO(3)(F) R for a rotation R, so the projection runs on F
     # (near the identity) and the rotations are composed as quaternions
