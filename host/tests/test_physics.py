@@ -8,12 +8,17 @@ paper's dimensions and Ecoflex 00-50's data-sheet values.
 from __future__ import annotations
 
 import math
+import os
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from hybridctl.sim import physics as P
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 # the flange turned so that the arm points along +x, level
 LEVEL = np.array([0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4)])
@@ -503,3 +508,17 @@ def test_the_scalar_quaternion_matrix_agrees_with_geometry():
     for _ in range(300):
         q = rng.normal(size=4) * rng.uniform(0.1, 3.0)
         np.testing.assert_allclose(P.quat_matrix(q), quat_to_matrix(q), atol=1e-14)
+
+
+def test_the_flex_probe_measures_the_chain_and_a_flex_on_the_cantilever():
+    # tools/probe_flex.py (docs/physics.md, lead 2), on a coarse grid and a short settle: both
+    # representations print their tip against beam theory and their cost
+    import os
+
+    tool = os.path.join(ROOT, "tools", "probe_flex.py")
+    out = subprocess.run([sys.executable, tool, "--grids", "6x3", "--settle", "0.2"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    chain = next(line for line in out.stdout.splitlines() if line.strip().startswith("chain"))
+    flex = next(line for line in out.stdout.splitlines() if line.strip().startswith("flex"))
+    assert "1.18 x beam" in chain  # the chain's figure of test_held_level_the_tip_deflects_as_a_tapered_cantilever
+    assert "x beam" in flex and "DIVERGED" not in flex and "63 vertices" in flex

@@ -1,17 +1,23 @@
 """The platform's recordings replayed on the physics (sim/replay.py): the replay is the
 recording (its tool point followed through the impedance, its ticks wound by the servos'
 pulleys), the objects stand where its camera saw them, and its recording carries the world's
-ground truth. Whether the replays grasp what the platform grasped: test_lift.py."""
+ground truth. Whether the replays grasp what the platform grasped is `hybridctl replay --trials
+all`, measured in docs/physics.md (none lifts yet: issue 34)."""
 
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from hybridctl.recording import read_recording
 from hybridctl.sim import replay as R
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_path):
@@ -137,3 +143,18 @@ def test_the_recordings_wrap_beside_their_objects_and_wind_freely_first(seed_dir
         assert g[t].loaded and min(g[t].free_ticks) > 4000, g[t]
         assert max(abs(c) for c in g[t].free_current_raw) < 0.15 * R.CURRENT_LIMIT, g[t]
     assert g["dynamic_grasp"].loaded and min(abs(c) for c in g["dynamic_grasp"].free_current_raw) > 0.4 * R.CURRENT_LIMIT
+
+
+def test_the_shape_probe_prints_each_segment_against_the_object(seed_dir):
+    # tools/replay_shape.py (docs/physics.md, where the wrap stops): a row per segment and the
+    # tip, with the hinge's stiffness and its cable moment, and a probe of a field of the arm
+    tool = os.path.join(ROOT, "tools", "replay_shape.py")
+    out = subprocess.run(
+        [sys.executable, tool, "--at", "0.5", "--set", "spine_end=1.0"], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    rows = [line.split() for line in out.stdout.splitlines() if line.strip().startswith(("seg", "tip")) and "segment" not in line]
+    assert [r[0] for r in rows] == [f"seg{i}" for i in range(20)] + ["tip"]
+    assert all(len(r) == 7 for r in rows[:-1]) and len(rows[-1]) == 5
+    bad = subprocess.run([sys.executable, tool, "--set", "bogus=1"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "bogus" in bad.stdout
