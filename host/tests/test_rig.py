@@ -377,3 +377,32 @@ def test_a_fault_the_board_will_not_clear_ends_the_demo_with_its_reason(monkeypa
     demo_mod._run_scenes(rig, T.load("stack"), None, None, np.random.default_rng(0), 5, str(tmp_path), False, rows)
     assert len(rows) == 1, rows
     assert "servo 2 reports overheating" in rows[0].note and "the demo stops here" in rows[0].note, rows[0].note
+
+
+def test_the_demonstrators_hand_is_one_function_of_time_across_its_moves():
+    """A person's hand keeps moving while the host is held up: the virtual demonstrator's
+    hand path answers for times before a move began with the moves before it, so that the
+    arm, catching up on a stall, follows the move that was under way. (It answered the new
+    move's start: after a 2 s stop of the host in chaos's host-stop-2000-teach, the next
+    move's path replaced the interrupted one before the arm caught up, the arm was pulled the
+    rest of the interrupted move within its 30 ms lag, 7.3 m/s, and the simulated Panda
+    reflexed.)"""
+    from hybridctl.sim.demonstrator import VirtualDemonstrator
+
+    class Hand:
+        hand_path = None
+
+    robot = Hand()
+    demo = VirtualDemonstrator.__new__(VirtualDemonstrator)
+    demo.robot = robot
+    a, b, c = np.array([0.4, 0.0, 0.3]), np.array([0.5, 0.0, 0.3]), np.array([0.5, 0.1, 0.3])
+    t_start = time.perf_counter()
+    t1 = demo._move(a, b, 10.0, t0=t_start)
+    time.sleep(0.05)  # the thread held up past the move's end
+    t2 = demo._move(b, c, 10.0, t0=t1)
+    path = robot.hand_path
+    assert t1 > t_start and t2 > t1
+    for t, want in ((t_start - 1.0, a), (t_start, a), (t1, b), ((t_start + t1) / 2, (a + b) / 2), (t2, c), (t2 + 1.0, c)):
+        np.testing.assert_allclose(path(t)[0], want, atol=1e-9)
+    # continuous where one move hands over to the next
+    np.testing.assert_allclose(path(t1 - 1e-6)[0], path(t1 + 1e-6)[0], atol=1e-6)

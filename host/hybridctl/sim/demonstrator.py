@@ -48,25 +48,40 @@ class VirtualDemonstrator:
         self._thread.start()
         return self
 
-    def _move(self, p0: np.ndarray, p1: np.ndarray, speed: float, q0: np.ndarray = DOWN, q1: np.ndarray = DOWN) -> float:
+    def _move(
+        self,
+        p0: np.ndarray,
+        p1: np.ndarray,
+        speed: float,
+        q0: np.ndarray = DOWN,
+        q1: np.ndarray = DOWN,
+        t0: float | None = None,
+    ) -> float:
         """Move the hand from p0 to p1 (and turn it from q0 to q1) on a minimum-jerk
-        profile; returns the end time.
+        profile starting at t0 (perf-counter s; None: now); returns the end time.
 
         The hand is handed to the robot as a function of time, evaluated in its control
         cycles: a person's hand keeps moving while this thread waits for the CPU, and
-        a catch-up burst of positions would be a jolt no person makes."""
+        a catch-up burst of positions would be a jolt no person makes. Before t0 the path
+        is the one it replaces: the arm, catching up on a stall of the host, may reach
+        times before this move began, and there it follows the move that was under way
+        (once it answered p0 there, the end of that move, and the arm was pulled the
+        rest of it at once)."""
         dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
-        t0 = time.perf_counter()
+        start = time.perf_counter() if t0 is None else t0
+        before = self.robot.hand_path
 
         turning = not np.array_equal(q0, q1)  # decided once, not in every control cycle
 
         def path(t: float) -> tuple[np.ndarray, np.ndarray]:
-            u = smoothstep((t - t0) / dur)
+            if t < start and before is not None:
+                return before(t)
+            u = smoothstep((t - start) / dur)
             return p0 + (p1 - p0) * u, (slerp2(q0, q1, u) if turning else q1)
 
         self.robot.hand_path = path
-        _sleep_until(t0 + dur)
-        return t0 + dur
+        _sleep_until(start + dur)
+        return start + dur
 
     def _run(self) -> None:
         helper_priority()  # the person's hand: not to be starved by the detection process
