@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
-        [--out identify.json] [--study DIR] [--free NAME,NAME]
+        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|third]]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -13,8 +13,10 @@ were loaded (replay.current_mismatch: the tension the real cables carried). Tria
 batches of `--workers` processes, asked and told in order, so that a seed gives the same
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
-With --free only the parameters named are searched, from the first study's best and the
-others held at its values (FIRST_STUDY: a second study over what the first left loose). At
+With --free only the parameters named are searched, from the --base study's best and the
+others held at its values (FIRST_STUDY, SECOND_STUDY, THIRD_STUDY: each later study over what
+the one before left loose; a parameter added since a base study is held at the model's
+default, what that study ran with). At
 the end: the best parameters and their objective, each calibration and validation replay's
 report, and how far each parameter can move (MARGIN_STEPS of its range, each way) before a
 calibration replay that succeeds stops succeeding: what holds only on a knife's edge is not
@@ -52,6 +54,14 @@ PARAMETERS = [
     ("liners", 0, 2, "int", "PTFE liners in the channels (the model before; platform.md mentions none): 0 or 2"),
     ("guides", 0, 20, "int", "rigid resin guides cast in (platform.md): how many of the 20 segments, from the tip, hold one"),
     ("guide_fill", 0.0, 0.9, "float", "how much of a segment a guide fills (its length over the segment's 19 mm)"),
+    (
+        "guide_radius",
+        0.5,
+        1.0,
+        "float",
+        "the guides' radius over the local radius: where two meet as the rubber between them closes, the hinge"
+        " stops (SoftArmSpec.bend_limit; at least their channels' offset and a cable's radius, at most the skin)",
+    ),
     (
         "channel_offset",
         0.3,
@@ -115,6 +125,7 @@ ARM_FIELDS = (
     "liners",
     "guides",
     "guide_fill",
+    "guide_radius",
     "channel_offset",
     "channel_taper",
     "ventral_deg",
@@ -213,6 +224,54 @@ FIRST_STUDY = {
     "stack_two.small_d": 0.0505913,
     "stack_two.large_kg": 0.0432294,
 }
+
+
+# The second study's best ("...-free-case_m-guides-...", #90 of 300, objective 0.474; the code's
+# from 2026-12-23): FIRST_STUDY with the parameters it freed at their best. A third study
+# (--free ... --base second) holds and starts from these
+SECOND_STUDY = {
+    **FIRST_STUDY,
+    "guides": 16,
+    "guide_fill": 0.859349,
+    "ventral_deg": 221.188,
+    "twist_base_deg": 160.501,
+    "twist_cross": 0.155462,
+    "twist_span": 0.0563001,
+    "twist_hand": 1,
+    "case_m": 0.0986877,
+    "channel_mu": 0.0190766,
+    "rubber_friction": 0.777661,
+    "stack_two.table_z": -0.049717,
+    "stack_two.large_d": 0.0981657,
+    "stack_two.small_d": 0.0512444,
+    "stack_two.large_kg": 0.0518539,
+}
+# The third study's best ("...-free-guides-guide_fill-guide_radius-spine_end-spine_tip_d_m-case_m-
+# from-second", #72 of 300, objective 0.191, 2026-12-24): the guides meeting (guide_radius,
+# new) and what shapes the soft tip freed, the rest at the second study's
+THIRD_STUDY = {
+    **SECOND_STUDY,
+    "spine_tip_d_m": 0.00312573,
+    "spine_end": 0.333417,
+    "guides": 18,
+    "guide_fill": 0.769197,
+    "guide_radius": 0.66886,
+    "case_m": 0.146856,
+}
+BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "third": THIRD_STUDY}
+
+
+def held_values(base: dict, free: list[str]) -> dict:
+    """What a study with --free holds: the base study's values of the parameters not freed, and
+    those the base study did not have (added since) at the model's default, what it ran with."""
+    from hybridctl.sim import physics as P
+
+    held = {k: v for k, v in base.items() if k not in free}
+    default = P.SoftArmSpec()
+    for name in (p[0] for p in PARAMETERS):
+        if name not in base and name not in free:
+            held[name] = getattr(default, name)
+    return held
 
 
 def identified_values() -> dict:
@@ -380,8 +439,14 @@ def main() -> int:
     ap.add_argument(
         "--free",
         default="",
-        help="search only these parameters (comma-separated names of PARAMETERS), from the first study's best "
-        "(FIRST_STUDY), the others held at its values. Default: search all",
+        help="search only these parameters (comma-separated names of PARAMETERS), from the --base study's best, "
+        "the others held at its values. Default: search all",
+    )
+    ap.add_argument(
+        "--base",
+        default="first",
+        choices=sorted(BASES),
+        help="with --free: the study whose best is held and started from (FIRST_STUDY, SECOND_STUDY, THIRD_STUDY)",
     )
     a = ap.parse_args()
     names = [p[0] for p in PARAMETERS]
@@ -390,11 +455,12 @@ def main() -> int:
     if unknown:
         print(f"--free {','.join(unknown)}: no such parameter; the parameters are {', '.join(names)}")
         return 2
-    held = {k: v for k, v in FIRST_STUDY.items() if k not in free} if free else {}
+    base = BASES[a.base]
+    held = held_values(base, free) if free else {}
     for k, v in held.items():
         lo, hi = next((p[1], p[2]) for p in PARAMETERS if p[0] == k)
-        if not lo <= v <= hi:
-            print(f"{k} = {v:g} (the first study's) lies outside its bounds {lo:g}..{hi:g}: free it (--free {k})")
+        if k in base and not lo <= v <= hi:
+            print(f"{k} = {v:g} (the {a.base} study's) lies outside its bounds {lo:g}..{hi:g}: free it (--free {k})")
             return 2
     if not os.path.isdir(SEED):
         print(f"the platform's seed recordings are not here (expected {SEED}): nothing to identify from")
@@ -407,6 +473,8 @@ def main() -> int:
     path = os.path.join(a.study, "journal.log")
     storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(path))
     name = f"arm-{'-'.join(cal)}-seed{a.seed}" + (f"-free-{'-'.join(free)}" if free else "")
+    if free and a.base != "first":
+        name += f"-from-{a.base}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name=name,
@@ -417,7 +485,7 @@ def main() -> int:
     )
     if not study.trials:
         # the starts (or, with --free, the first study's best) first
-        for start in STARTS if not free else [FIRST_STUDY]:
+        for start in STARTS if not free else [base]:
             study.enqueue_trial({k: _within(k, v) for k, v in start.items() if k not in held}, skip_if_exists=True)
     left = a.trials - len([t for t in study.trials if t.state.is_finished()])
     t0 = time.time()

@@ -62,7 +62,9 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
     # study searched (a bound narrowed by new evidence asks for a new study)
     tool = _tool()
     values = tool.identified_values()
-    assert set(values) == set(tool.FIRST_STUDY) == {p[0] for p in tool.PARAMETERS}
+    names = {p[0] for p in tool.PARAMETERS}
+    assert set(values) == names and set(tool.THIRD_STUDY) == names
+    assert set(tool.FIRST_STUDY) == set(tool.SECOND_STUDY) == names - {"guide_radius"}  # added with the third
     for name, lo, hi, kind, _src in tool.PARAMETERS:
         if kind == "hand":
             assert values[name] in (-1, 1), name
@@ -73,7 +75,9 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
 def test_a_second_study_searches_only_what_it_frees(seed_dir):
     optuna, tool = _study_tool(seed_dir)
     free = ["ventral_deg", "stack_two.large_d"]
-    held = {k: v for k, v in tool.FIRST_STUDY.items() if k not in free}
+    held = tool.held_values(tool.FIRST_STUDY, free)
+    # what the first study did not have is held at what it ran with: the guides did not meet
+    assert held["guide_radius"] == 0.0 and set(held) | set(free) == {p[0] for p in tool.PARAMETERS}
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=1, n_startup_trials=2))
     tool.run_study(study, 2, 1, ["push_red"], max_s=1.0, quiet=True, held=held)
     for t in study.trials:

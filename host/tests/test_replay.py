@@ -2,7 +2,7 @@
 recording (its tool point followed through the impedance, its ticks wound by the servos'
 pulleys), the objects stand where its camera saw them, and its recording carries the world's
 ground truth. Whether the replays grasp what the platform grasped is `hybridctl replay --trials
-all`, measured in docs/physics.md (none lifts yet: issue 34)."""
+all`, measured in docs/physics.md (issue 34); the calibration's two are held here."""
 
 from __future__ import annotations
 
@@ -56,6 +56,20 @@ def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_p
     assert rec.topic("/sim/objects/red").t_ns[-1] >= rec.topic("/tool/pose").t_ns[-1]
     assert "ground_truth" in rec.metadata
     assert [e["event"] for _t, e in rec.events] == ["outcome"]
+
+
+def test_the_identified_arm_pulls_as_push_red_did_and_lifts_stack_twos_cup(seed_dir):
+    # the calibration replays of the third study (docs/physics.md, "The guides meet"): the
+    # pull onto its goal, and the picked cup wrapped round more than half its circumference,
+    # lifted off the table by most of what the recording rose (29 cm) and carried towards
+    # the small cup. Not yet stacked: it hangs tilted 55-60 deg and is set down beside it
+    pull = R.replay(seed_dir, "push_red")
+    assert pull.ok and pull.diverged == 0, pull.summary()
+    stack = R.replay(seed_dir, "stack_two")
+    large = stack.objects["large"]
+    assert stack.diverged == 0
+    assert large.wrap_deg > 180 and large.lifted_m > 0.15 and large.carried_m > 0.2, stack.summary()
+    assert stack.end_gap_m < stack.start_gap_m / 2, stack.summary()  # brought most of the way to the small cup
 
 
 def test_the_scene_stands_on_the_table_its_tags_give(seed_dir):

@@ -90,10 +90,12 @@ wall of boxes, flat goal markers, two walls with an opening between them; sim/ou
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
 The arm identified from the platform's own recordings (issue 34) is IDENTIFIED_ARM below: a
-resin core and rigid guides in the rubber, the channels between the skin's taper and the
-axis, the bending cable on the flange's -x side, a 9.9 cm case. It pulls as the recordings
-did and lifts nothing yet; what was tried, measured and is next, with the dated history of
-this model: docs/physics.md.
+resin core and rigid guides in the rubber whose edges meet when it bends (so the guides, not
+the rubber, carry the cables' tension along the axis), the channels between the skin's
+taper and the axis, the bending cable on the flange's -x side, a 14.7 cm case. It pulls as
+the recordings did and lifts stack_two's cup 24 cm, tilted, and sets it down beside the
+small one, not on it; what was tried, measured and is next, with the dated history of this
+model: docs/physics.md.
 """
 
 from __future__ import annotations
@@ -122,6 +124,7 @@ VISCOUS_S = 0.01  # Kelvin-Voigt: damping = stiffness x this
 RESIN_E_PA = 2.8e9
 RESIN_POISSON = 0.35
 CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, critically damped
+CABLE_RADIUS_M = 0.0008  # the cables' radius (drawn so; a guide holds its channel at least this far out)
 # kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
 # (1e-9) is too small for the solver at 1 ms; 1e-8 changes no static shape. MuJoCo integrates
 # a joint's spring explicitly, so a stiff hinge (a resin core) on a light tip segment rings
@@ -173,6 +176,12 @@ class SoftArmSpec:
     # the segment's length; the rubber bends only over the rest
     guides: int = 0
     guide_fill: float = 0.0
+    # the guides' radius over the local radius (0: they do not meet). Between two guides the
+    # rubber is a gap of (1 - guide_fill) of a segment; bent, the gap closes on the inside of
+    # the bend, and where the guides' edges meet the hinge stops (bend_limit): under the
+    # cables' tension the guides, not the rubber, then carry it along the axis (a rubber
+    # continuum cannot: tools/probe_flex.py --cable, docs/physics.md)
+    guide_radius: float = 0.0
     # the rubber starts this far along the flange's axis (the servos' case between)
     case_m: float = 0.0
     # a continuous resin core along the axis holding the channels (the guides as one part):
@@ -203,6 +212,19 @@ class SoftArmSpec:
         if i >= self.segments - self.guides:
             return 1.0 / max(1.0 - self.guide_fill, 0.05)
         return 1.0
+
+    def bend_limit(self, i: int) -> float:
+        """The most hinge i (at segment i's base) bends before the guides of segments i - 1 and
+        i meet (rad): 2 atan(gap / 2 rho), rho the guides' radius there; 0 where it does not
+        stop (no guides on both sides, or guide_radius 0). A guide holds its channels: rho is
+        at least their offset and a cable's radius."""
+        first = self.segments - self.guides
+        if self.guide_radius <= 0.0 or i <= first or i >= self.segments:
+            return 0.0
+        gap = self.seg_len * (1.0 - self.guide_fill)
+        s = i * self.seg_len
+        rho = max(self.guide_radius * self.radius(s), self.offset(s) + CABLE_RADIUS_M)
+        return 2.0 * math.atan(gap / (2.0 * rho))
 
     def spine_d(self, s: float) -> float:
         tip = self.spine_d_m if self.spine_tip_d_m is None else self.spine_tip_d_m
@@ -255,28 +277,30 @@ class SoftArmSpec:
 
 # The arm identified from the platform's own recordings (issue 34; docs/physics.md,
 # "Identifying the arm"), its calibration push_red's and stack_two's demonstrations replayed
-# untransported, in two studies (BENCHMARKS.md): tools/identify_arm.py --trials 300 --workers
-# 2 --startup 40 --seed 0 ("arm-push_red-stack_two-seed0", #297 of 300, objective 0.485) set
-# the rubber, the core, the liners, the channels and the pulley; the same with --free
-# case_m,guides,guide_fill,twist_base_deg,twist_cross,twist_span,twist_hand,ventral_deg,
-# channel_mu,rubber_friction and stack_two's four (#90 of 300, objective 0.474; stack_two's
-# table bounded by the other recordings' tables) set the rest. It pulls as push_red did (the
-# red on the goal, 13 mm from its centre) and, on what the studies did not see, 14 of
-# push_red's 15 recorded trials transported with the paper's settings; it lifts nothing
-# (stack_two's cup hooked round 120 deg and dragged 91 mm). Not yet the rig's arm: the tasks'
-# scripted demonstrations (tasks/*.toml [sim] steps) lay issue 15's arm on the table, and
-# have to be revised to grasp beside the object as the recordings do before it can be.
-# The studies' values to six digits; the replay's other unknowns (the pulley's radius, the
-# cables' friction in their channels, the rubber's on plastic, stack_two's cups) are in
-# sim/replay.py's IDENTIFIED.
+# untransported, in three studies (BENCHMARKS.md; tools/identify_arm.py FIRST_STUDY,
+# SECOND_STUDY, THIRD_STUDY): `--trials 300 --workers 2 --startup 40 --seed 0` (#297 of 300,
+# objective 0.485) set the rubber, the core's diameter, the liners, the channels and the
+# pulley; the same with --free case_m,guides,guide_fill,twist_base_deg,twist_cross,
+# twist_span,twist_hand,ventral_deg,channel_mu,rubber_friction and stack_two's four (#90,
+# 0.474) set the cables' routing, the frictions and stack_two's scene; the same with --base
+# second --free guides,guide_fill,guide_radius,spine_end,spine_tip_d_m,case_m (#72, 0.191)
+# set the guides, where they meet (guide_radius, added 2026-12-24), the core's length and
+# the case. It pulls as push_red did and, with the guides meeting, lifts stack_two's cup
+# 24 cm and carries it to the small one (tilted 58 deg on the way; set down upright beside
+# it, 77 mm off). Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml
+# [sim] steps) lay issue 15's arm on the table, and have to be revised to grasp beside the
+# object as the recordings do before it can be. The studies' values to six digits; the
+# replay's other unknowns (the pulley's radius, the cables' friction in their channels, the
+# rubber's on plastic, stack_two's cups) are in sim/replay.py's IDENTIFIED.
 IDENTIFIED_ARM = SoftArmSpec(
     e_pa=98364.19,
     spine_d_m=0.00509498,
-    spine_tip_d_m=0.00211003,
-    spine_end=0.846491,
+    spine_tip_d_m=0.00312573,
+    spine_end=0.333417,
     liners=2,
-    guides=16,
-    guide_fill=0.859349,
+    guides=18,
+    guide_fill=0.769197,
+    guide_radius=0.66886,
     channel_offset=0.656661,
     channel_taper=0.619607,
     routing="paper",
@@ -285,7 +309,7 @@ IDENTIFIED_ARM = SoftArmSpec(
     twist_cross=0.155462,
     twist_span=0.0563001,
     twist_hand=1,
-    case_m=0.0986877,
+    case_m=0.146856,
 )
 
 
@@ -442,10 +466,13 @@ def mjcf(spec: WorldSpec) -> str:
         off = arm.offset((i + 0.5) * seg)
         eps = min(off, seg / 2)  # the channel's guides: this far from each end of the segment
         pos = f"0 0 {arm.case_m:.6f}" if i == 0 else f"0 0 {seg:.6f}"
+        stop = arm.bend_limit(i)
+        # the guides meeting: each bending hinge stopped at it (a square of the cone they bound)
+        lim = f' limited="true" range="{-stop:.6f} {stop:.6f}" solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}"' if stop else ""
         body += (
             f'<body name="seg{i}" pos="{pos}">'
-            f'<joint name="bx{i}" type="hinge" axis="1 0 0" armature="{arm_b:.3g}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
-            f'<joint name="by{i}" type="hinge" axis="0 1 0" armature="{arm_b:.3g}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"/>'
+            f'<joint name="bx{i}" type="hinge" axis="1 0 0" armature="{arm_b:.3g}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"{lim}/>'
+            f'<joint name="by{i}" type="hinge" axis="0 1 0" armature="{arm_b:.3g}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"{lim}/>'
             f'<joint name="tz{i}" type="hinge" axis="0 0 1" armature="{arm_t:.3g}" stiffness="{kt:.6g}" damping="{kt * spec.viscous_s:.6g}"/>'
             f'<geom name="g{i}" type="capsule" fromto="0 0 0 0 0 {seg:.6f}" size="{rm:.6f}" mass="{mass:.6g}" '
             f'friction="{RUBBER_FRICTION} 0.005 0.0001" contype="2" conaffinity="3" rgba="0.95 0.55 0.45 1"/>'
@@ -464,7 +491,7 @@ def mjcf(spec: WorldSpec) -> str:
     for k in (1, 2):
         sites = "".join(f'<site site="s{k}a_{i}"/><site site="s{k}b_{i}"/>' for i in range(arm.segments))
         tendons += (
-            f'<spatial name="t{k}" width="0.0008" limited="true" range="0 10" '
+            f'<spatial name="t{k}" width="{CABLE_RADIUS_M}" limited="true" range="0 10" '
             f'solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}"><site site="f{k}"/>{sites}</spatial>'
         )
     return f"""<mujoco model="hybridctl">
