@@ -3,6 +3,7 @@ instead of the chain of capsules, measured side by side on the chain's own fidel
 on cost.
 
     .venv/bin/python tools/probe_flex.py [--grids 20x3,40x3,40x5] [--step 0.001] [--settle 8]
+    .venv/bin/python tools/probe_flex.py --cable 1,5,20,85 [--grids 40x5] [--channel 0.5]
 
 The bare rubber (Ecoflex 00-50 at sim/physics.py's E_PA and DENSITY, Poisson POISSON; no
 liners, no core, no cables) tapered as the paper's arm (35 to 7 mm over 380 mm), held level
@@ -15,12 +16,22 @@ of the local circle's second moment of area (side 1.75 r), each cell cut into si
 the base layer pinned; MuJoCo's own elasticity (flexcomp `elasticity`), integrated with the
 discrete integrator that MuJoCo 4.2 requires for it. Then the cost: microseconds per step
 at `--step`, over 2 s of simulated time, beside the chain's (physics.PhysicsWorld, its 1 ms
-step) in the same process. A probe: no cables, no contact, no objects yet.
+step) in the same process. A probe: no contact, no objects yet.
+
+With --cable T,T,...: the cable instead. The same flex without gravity, a frictionless cable
+along the vertices at --channel of the half-side from the axis (the grid's nearest column),
+its tension ramped to each T over 1.5 s and held 1.5 s (the discrete cable's forces on the
+vertices it runs through, as a tendon through sites gives them; the stalled servo of the
+recordings holds its tension, not its length): how much the centre line and the cable's
+line shorten, and how far the tip turned. The recordings' servos stall at the current
+limit, 85-97 N through the identified pulley (docs/physics.md): whether rubber can carry
+that along its axis is what a continuum of rubber alone must answer first.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -80,6 +91,56 @@ def tip_of(d, layers: int, across: int) -> np.ndarray:
     return np.asarray(d.flexvert_xpos[start : start + across * across]).mean(axis=0)
 
 
+def vertex(layers: int, across: int, k: int, i: int, j: int) -> int:
+    return (k * across + i) * across + j
+
+
+def cable_load(arm: P.SoftArmSpec, layers: int, across: int, column: int, tensions: list[float]) -> list[str]:
+    """The flex pulled by a cable along vertex column `column` (its middle row) at each tension:
+    a line a tension (module docstring)."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(flex_xml(arm, layers, across, 0.0005, 0.0, damping=0.05))
+    d = mujoco.MjData(m)
+    line = [vertex(layers, across, k, column, across // 2) for k in range(layers + 1)]
+    centre = [vertex(layers, across, k, across // 2, across // 2) for k in range(layers + 1)]
+    bodies = np.asarray(m.flex_vertbodyid)[line[1:]]
+
+    def length(ids: list[int]) -> float:
+        return float(np.linalg.norm(np.diff(d.flexvert_xpos[ids], axis=0), axis=1).sum())
+
+    mujoco.mj_forward(m, d)
+    c0, l0, tip0 = length(centre), length(line), d.flexvert_xpos[centre[-1]].copy()
+    out = []
+    for t_n in tensions:
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_forward(m, d)
+        steps = int(3.0 / m.opt.timestep)
+        for n in range(steps):
+            t = t_n * min(1.0, n * m.opt.timestep / 1.5)
+            p = d.flexvert_xpos[line]
+            u = np.diff(p, axis=0)
+            u /= np.linalg.norm(u, axis=1)[:, None]
+            f = np.zeros_like(p)
+            f[1:] -= u * t  # each vertex pulled back along the cable towards the base
+            f[:-1] += u * t  # and on along it towards the tip
+            d.xfrc_applied[bodies, :3] = f[1:]
+            mujoco.mj_step(m, d)
+            if not np.isfinite(d.qpos).all():
+                break
+        if not np.isfinite(d.qpos).all():
+            out.append(f"  cable {t_n:5.1f} N: DIVERGED at {n * m.opt.timestep:.2f} s")
+            continue
+        p = d.flexvert_xpos[centre]
+        a = p[-1] - p[-2]
+        turn = math.degrees(math.atan2(float(np.linalg.norm(np.cross([1.0, 0.0, 0.0], a))), float(a[0])))
+        out.append(
+            f"  cable {t_n:5.1f} N: centre line {length(centre) / c0:.2f} of its length, the cable's line {length(line) / l0:.2f}; "
+            f"tip turned {turn:.0f} deg, {np.linalg.norm(p[-1] - tip0) * 1000:.0f} mm from where it was"
+        )
+    return out
+
+
 def main() -> int:
     import mujoco
 
@@ -89,6 +150,11 @@ def main() -> int:
     )
     ap.add_argument("--step", type=float, default=0.001, help="the flex's step for the cost (s)")
     ap.add_argument("--settle", type=float, default=8.0, help="simulated seconds to settle the statics (4 leaves 5 %%)")
+    ap.add_argument("--cable", default="", help="tensions (N), comma-separated: the cable's load instead (module docstring)")
+    ap.add_argument("--channel", type=float, default=0.5, help="with --cable: the cable's offset over the half-side (0-1)")
+    ap.add_argument(
+        "--modulus", type=float, default=0.0, help="the rubber's modulus (Pa); 0: E_PA, or with --cable the identified arm's"
+    )
     a = ap.parse_args()
     try:
         grids = [tuple(int(v) for v in g.split("x")) for g in a.grids.split(",") if g]
@@ -96,6 +162,29 @@ def main() -> int:
         print(f"--grids {a.grids}: give LAYERSxACROSS, comma-separated (20x3,40x5)")
         return 2
     arm = P.SoftArmSpec(liners=0)
+    if a.modulus:
+        arm = dataclasses.replace(arm, e_pa=a.modulus)
+    if a.cable:
+        # the cable's figures on the identified rubber unless told otherwise
+        arm = dataclasses.replace(arm, e_pa=a.modulus or P.IDENTIFIED_ARM.e_pa)
+        try:
+            tensions = [float(v) for v in a.cable.split(",") if v]
+        except ValueError:
+            print(f"--cable {a.cable}: give tensions in newtons, comma-separated (1,5,20,85)")
+            return 2
+        if not 0.0 <= a.channel <= 1.0:
+            print(f"--channel {a.channel}: give the offset as a share of the half-side, 0 to 1")
+            return 2
+        for layers, across in grids:
+            column = across // 2 + round(a.channel * (across // 2))
+            half = SIDE_PER_RADIUS / 2 * (column - across // 2) / (across // 2)
+            print(
+                f"bare rubber {arm.e_pa / 1e3:.0f} kPa, flex {layers} layers x {across}x{across}, "
+                f"the cable {half:.2f} of the local radius off the axis, no gravity:"
+            )
+            for line in cable_load(arm, layers, across, column, tensions):
+                print(line)
+        return 0
     g = P.GRAVITY * GRAVITY_SHARE
     beam = P.cantilever_tip_deflection(arm, g)
     print(

@@ -522,3 +522,22 @@ def test_the_flex_probe_measures_the_chain_and_a_flex_on_the_cantilever():
     flex = next(line for line in out.stdout.splitlines() if line.strip().startswith("flex"))
     assert "1.18 x beam" in chain  # the chain's figure of test_held_level_the_tip_deflects_as_a_tapered_cantilever
     assert "x beam" in flex and "DIVERGED" not in flex and "63 vertices" in flex
+
+
+def test_a_cable_at_the_recordings_tension_crumples_a_continuum_of_rubber_alone():
+    # tools/probe_flex.py --cable (docs/physics.md, lead 2): the bare rubber as a flex, a cable
+    # along one side at 5 N and at the recordings' stall (85 N): its line shortens by more than
+    # a third already at 5 N, so rubber alone cannot be the arm's axial load path (the
+    # recordings' servos stall after 34-157 mm of cable at 85-97 N)
+    import os
+    import re
+
+    tool = os.path.join(ROOT, "tools", "probe_flex.py")
+    out = subprocess.run(
+        [sys.executable, tool, "--cable", "5,85", "--grids", "6x3", "--channel", "1"], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    lines = [line for line in out.stdout.splitlines() if line.strip().startswith("cable")]
+    assert len(lines) == 2 and not any("DIVERGED" in line for line in lines), out.stdout
+    shortened = [float(re.search(r"the cable's line ([0-9.]+)", line).group(1)) for line in lines]  # type: ignore[union-attr]
+    assert shortened[0] < 0.67 and shortened[1] < shortened[0], out.stdout
