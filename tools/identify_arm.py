@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
-        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|third]]
+        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth]]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -14,7 +14,7 @@ batches of `--workers` processes, asked and told in order, so that a seed gives 
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
 With --free only the parameters named are searched, from the --base study's best and the
-others held at its values (FIRST_STUDY, SECOND_STUDY, THIRD_STUDY: each later study over what
+others held at its values (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY: each later study over what
 the one before left loose; a parameter added since a base study is held at the model's
 default, what that study ran with). At
 the end: the best parameters and their objective, each calibration and validation replay's
@@ -248,7 +248,10 @@ SECOND_STUDY = {
 }
 # The third study's best ("...-free-guides-guide_fill-guide_radius-spine_end-spine_tip_d_m-case_m-
 # from-second", #72 of 300, objective 0.191, 2026-12-24): the guides meeting (guide_radius,
-# new) and what shapes the soft tip freed, the rest at the second study's
+# new) and what shapes the soft tip freed, the rest at the second study's. WITHDRAWN: it ran
+# the guides' stops in radians where MJCF reads degrees (each a stop near 1 deg that gave way
+# under load, not the 24-66 deg the guides allow), so its lift was the bug's; kept as the
+# record of what ran, not as a base
 THIRD_STUDY = {
     **SECOND_STUDY,
     "spine_tip_d_m": 0.00312573,
@@ -258,7 +261,19 @@ THIRD_STUDY = {
     "guide_radius": 0.66886,
     "case_m": 0.146856,
 }
-BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "third": THIRD_STUDY}
+# The fifth study's best (the third's command again on the fixed stops, 2026-12-24: #278 of
+# 300, objective 0.4744): what sim/physics.py IDENTIFIED_ARM holds. Few guides (three, so two
+# hinges stopped, at 79 and 88 deg), the core on nearly to the tip
+FIFTH_STUDY = {
+    **SECOND_STUDY,
+    "spine_tip_d_m": 0.00225836,
+    "spine_end": 0.988609,
+    "guides": 3,
+    "guide_fill": 0.603033,
+    "guide_radius": 0.938099,
+    "case_m": 0.148979,
+}
+BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "fifth": FIFTH_STUDY}
 
 
 def held_values(base: dict, free: list[str]) -> dict:
@@ -446,7 +461,7 @@ def main() -> int:
         "--base",
         default="first",
         choices=sorted(BASES),
-        help="with --free: the study whose best is held and started from (FIRST_STUDY, SECOND_STUDY, THIRD_STUDY)",
+        help="with --free: the study whose best is held and started from (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY)",
     )
     a = ap.parse_args()
     names = [p[0] for p in PARAMETERS]

@@ -7,6 +7,7 @@ paper's dimensions and Ecoflex 00-50's data-sheet values.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -541,3 +542,49 @@ def test_a_cable_at_the_recordings_tension_crumples_a_continuum_of_rubber_alone(
     assert len(lines) == 2 and not any("DIVERGED" in line for line in lines), out.stdout
     shortened = [float(re.search(r"the cable's line ([0-9.]+)", line).group(1)) for line in lines]  # type: ignore[union-attr]
     assert shortened[0] < 0.67 and shortened[1] < shortened[0], out.stdout
+
+
+def test_the_guides_stop_each_hinge_where_their_edges_meet_and_not_before():
+    """MJCF reads a joint's range in degrees unless told otherwise: the compiled model's stop
+    must be bend_limit's angle (rad), on both bending axes and their diagonals. Pulled to the
+    recordings' stall (85-97 N), the guided hinges bend to their stops and past them only by
+    the soft constraint's give (MuJoCo's default impedance: 19 % at 109 N, measured); below
+    the stops they bend freely. The arm: the identified one with the third study's guides
+    and core (guides in 18 of its 20 segments over 77 % of each, their radius two thirds of
+    the local one: stops of 24-66 deg; the core ending at a third of the length), an arm with
+    many stops whatever the identification holds."""
+    arm = dataclasses.replace(
+        P.IDENTIFIED_ARM, guides=18, guide_fill=0.77, guide_radius=0.67, spine_end=0.333417, spine_tip_d_m=0.00312573
+    )
+    w = P.PhysicsWorld(P.WorldSpec(arm=arm, gravity=0.0))
+    m = w.model
+    stops = [arm.bend_limit(i) for i in range(arm.segments)]
+    assert min(s for s in stops if s) > math.radians(10)  # tens of degrees, not one
+    for i, stop in enumerate(stops):
+        for j in ("bx", "by"):
+            jid = m.joint(f"{j}{i}").id
+            assert bool(m.jnt_limited[jid]) == bool(stop), (j, i)
+            if stop:
+                assert m.jnt_range[jid] == pytest.approx([-stop, stop], rel=1e-5), (j, i)
+                diag = m.tendon(f"stop{i}{'p' if j == 'bx' else 'm'}").id
+                assert m.tendon_range[diag] == pytest.approx([-stop, stop], rel=1e-5)
+    w.place(np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, 0.0, 1.0]))
+    guided = [i for i, s in enumerate(stops) if s]
+
+    def bends() -> np.ndarray:
+        q = [[w.data.qpos[m.jnt_qposadr[m.joint(f"{j}{i}").id]] for j in ("bx", "by")] for i in guided]
+        return np.hypot(*np.array(q).T) / np.array([stops[i] for i in guided])
+
+    w.set_pull([0.03, 0.0])
+    w.run(0.5)
+    assert w.tension()[0] == pytest.approx(31, abs=10)
+    assert bends().max() < 0.9  # below the stops at 30 N: nothing holds the bend but the rubber
+    pull = 0.03
+    while w.tension()[0] < 90.0 and pull < 0.1:
+        pull += 0.005
+        w.set_pull([pull, 0.0])
+        w.run(0.5)
+    r = bends()
+    assert w.tension()[0] < 150.0
+    assert r.max() < 1.25, r.round(2)  # the guides' edges hold the cable's moment
+    assert (r > 0.95).sum() >= 8, r.round(2)  # and many hinges have come to them

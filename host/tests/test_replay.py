@@ -58,18 +58,20 @@ def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_p
     assert [e["event"] for _t, e in rec.events] == ["outcome"]
 
 
-def test_the_identified_arm_pulls_as_push_red_did_and_lifts_stack_twos_cup(seed_dir):
-    # the calibration replays of the third study (docs/physics.md, "The guides meet"): the
-    # pull onto its goal, and the picked cup wrapped round more than half its circumference,
-    # lifted off the table by most of what the recording rose (29 cm) and carried towards
-    # the small cup. Not yet stacked: it hangs tilted 55-60 deg and is set down beside it
+def test_the_identified_arm_pulls_as_push_red_did_wraps_stack_twos_cup_and_lifts_dynamic_grasps(seed_dir):
+    # the fifth study's arm (docs/physics.md, "The guides' stops in degrees"): the calibration
+    # pull onto its goal; stack_two's cup wrapped round half its circumference (not lifted:
+    # the wrap is loose, measured there); and, not seen by the study, dynamic_grasp's cylinder
+    # grasped as the platform did, lifted more than 10 cm and carried
     pull = R.replay(seed_dir, "push_red")
     assert pull.ok and pull.diverged == 0, pull.summary()
     stack = R.replay(seed_dir, "stack_two")
-    large = stack.objects["large"]
     assert stack.diverged == 0
-    assert large.wrap_deg > 180 and large.lifted_m > 0.15 and large.carried_m > 0.2, stack.summary()
-    assert stack.end_gap_m < stack.start_gap_m / 2, stack.summary()  # brought most of the way to the small cup
+    assert stack.objects["large"].wrap_deg >= 150, stack.summary()
+    grasp = R.replay(seed_dir, "dynamic_grasp")
+    red = grasp.objects["red"]
+    assert grasp.ok and grasp.diverged == 0, grasp.summary()
+    assert red.lifted_m > 0.1 and red.carried_m > 0.2, grasp.summary()
 
 
 def test_the_scene_stands_on_the_table_its_tags_give(seed_dir):

@@ -90,12 +90,13 @@ wall of boxes, flat goal markers, two walls with an opening between them; sim/ou
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
 The arm identified from the platform's own recordings (issue 34) is IDENTIFIED_ARM below: a
-resin core and rigid guides in the rubber whose edges meet when it bends (so the guides, not
-the rubber, carry the cables' tension along the axis), the channels between the skin's
-taper and the axis, the bending cable on the flange's -x side, a 14.7 cm case. It pulls as
-the recordings did and lifts stack_two's cup 24 cm, tilted, and sets it down beside the
-small one, not on it; what was tried, measured and is next, with the dated history of this
-model: docs/physics.md.
+resin core along nearly the whole length, tapering from 5.1 to 2.3 mm, rigid guides in the
+last three segments whose edges stop the bend where they meet, the channels between the
+skin's taper and the axis, the bending cable on the flange's -x side, a 14.9 cm case. It
+pulls as the recordings did and lifts dynamic_grasp's cylinder, tilted; stack_two's cup it
+wraps round half its circumference and leaves on the table, the wrap loose (under 3 N on
+the cup, the cables at 44-56 N where the real servos stalled at 85-97 N). What was tried,
+measured and is next, with the dated history of this model: docs/physics.md.
 """
 
 from __future__ import annotations
@@ -124,6 +125,7 @@ VISCOUS_S = 0.01  # Kelvin-Voigt: damping = stiffness x this
 RESIN_E_PA = 2.8e9
 RESIN_POISSON = 0.35
 CABLE_SOLREF = (0.004, 1.0)  # the cable: a length limit held in 4 ms, critically damped
+GUIDE_SOLIMP = (0.9, 0.95, 0.001)  # the guides' stops: MuJoCo's default impedance
 CABLE_RADIUS_M = 0.0008  # the cables' radius (drawn so; a guide holds its channel at least this far out)
 # kg m^2 added to every joint of the arm: the tip segments' own inertia about their axis
 # (1e-9) is too small for the solver at 1 ms; 1e-8 changes no static shape. MuJoCo integrates
@@ -277,30 +279,32 @@ class SoftArmSpec:
 
 # The arm identified from the platform's own recordings (issue 34; docs/physics.md,
 # "Identifying the arm"), its calibration push_red's and stack_two's demonstrations replayed
-# untransported, in three studies (BENCHMARKS.md; tools/identify_arm.py FIRST_STUDY,
-# SECOND_STUDY, THIRD_STUDY): `--trials 300 --workers 2 --startup 40 --seed 0` (#297 of 300,
+# untransported, in studies recorded in BENCHMARKS.md (tools/identify_arm.py FIRST_STUDY,
+# SECOND_STUDY, FIFTH_STUDY): `--trials 300 --workers 2 --startup 40 --seed 0` (#297 of 300,
 # objective 0.485) set the rubber, the core's diameter, the liners, the channels and the
 # pulley; the same with --free case_m,guides,guide_fill,twist_base_deg,twist_cross,
 # twist_span,twist_hand,ventral_deg,channel_mu,rubber_friction and stack_two's four (#90,
 # 0.474) set the cables' routing, the frictions and stack_two's scene; the same with --base
-# second --free guides,guide_fill,guide_radius,spine_end,spine_tip_d_m,case_m (#72, 0.191)
-# set the guides, where they meet (guide_radius, added 2026-12-24), the core's length and
-# the case. It pulls as push_red did and, with the guides meeting, lifts stack_two's cup
-# 24 cm and carries it to the small one (tilted 58 deg on the way; set down upright beside
-# it, 77 mm off). Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml
-# [sim] steps) lay issue 15's arm on the table, and have to be revised to grasp beside the
-# object as the recordings do before it can be. The studies' values to six digits; the
-# replay's other unknowns (the pulley's radius, the cables' friction in their channels, the
-# rubber's on plastic, stack_two's cups) are in sim/replay.py's IDENTIFIED.
+# second --free guides,guide_fill,guide_radius,spine_end,spine_tip_d_m,case_m (the fifth,
+# 2026-12-24: #278 of 300, 0.4744) set the guides, where they meet, the core's length and the
+# case. (The third and fourth studies ran the guides' stops in radians where MJCF reads
+# degrees, a stop near 1 deg that gave way under load; withdrawn, THIRD_STUDY keeps the
+# record.) It pulls as push_red did, lifts dynamic_grasp's cylinder (tilted), and wraps
+# stack_two's cup round half its circumference without squeezing it: the cup stays on the
+# table. Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml [sim]
+# steps) lay issue 15's arm on the table, and have to be revised to grasp beside the object
+# as the recordings do before it can be. The studies' values to six digits; the replay's
+# other unknowns (the pulley's radius, the cables' friction in their channels, the rubber's
+# on plastic, stack_two's cups) are in sim/replay.py's IDENTIFIED.
 IDENTIFIED_ARM = SoftArmSpec(
     e_pa=98364.19,
     spine_d_m=0.00509498,
-    spine_tip_d_m=0.00312573,
-    spine_end=0.333417,
+    spine_tip_d_m=0.00225836,
+    spine_end=0.988609,
     liners=2,
-    guides=18,
-    guide_fill=0.769197,
-    guide_radius=0.66886,
+    guides=3,
+    guide_fill=0.603033,
+    guide_radius=0.938099,
     channel_offset=0.656661,
     channel_taper=0.619607,
     routing="paper",
@@ -309,7 +313,7 @@ IDENTIFIED_ARM = SoftArmSpec(
     twist_cross=0.155462,
     twist_span=0.0563001,
     twist_hand=1,
-    case_m=0.146856,
+    case_m=0.148979,
 )
 
 
@@ -466,9 +470,10 @@ def mjcf(spec: WorldSpec) -> str:
         off = arm.offset((i + 0.5) * seg)
         eps = min(off, seg / 2)  # the channel's guides: this far from each end of the segment
         pos = f"0 0 {arm.case_m:.6f}" if i == 0 else f"0 0 {seg:.6f}"
-        stop = arm.bend_limit(i)
-        # the guides meeting: each bending hinge stopped at it (a square of the cone they bound)
-        lim = f' limited="true" range="{-stop:.6f} {stop:.6f}" solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}"' if stop else ""
+        stop = math.degrees(arm.bend_limit(i))  # MJCF's angles are degrees (its compiler's default)
+        # the guides meeting: each bending hinge stopped at it, on both axes here and on the
+        # diagonals (_guide_stops): the octagon round the cone the guides' edges bound
+        lim = f' limited="true" range="{-stop:.6f} {stop:.6f}"{_stop_sol()}' if stop else ""
         body += (
             f'<body name="seg{i}" pos="{pos}">'
             f'<joint name="bx{i}" type="hinge" axis="1 0 0" armature="{arm_b:.3g}" stiffness="{kb:.6g}" damping="{kb * spec.viscous_s:.6g}"{lim}/>'
@@ -511,9 +516,35 @@ def mjcf(spec: WorldSpec) -> str:
     {objs}
   </worldbody>
   <contact><exclude body1="flange" body2="seg0"/>{_self_exclusions(arm)}</contact>
-  <tendon>{tendons}</tendon>
+  <tendon>{tendons}{_guide_stops(arm)}</tendon>
   <actuator>{_impedance_actuators(spec)}</actuator>
 </mujoco>"""
+
+
+def _stop_sol() -> str:
+    return (
+        f' solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}" solimplimit="{GUIDE_SOLIMP[0]} {GUIDE_SOLIMP[1]} {GUIDE_SOLIMP[2]}"'
+    )
+
+
+def _guide_stops(arm: SoftArmSpec) -> str:
+    """The guides' stop on the diagonals of each stopped hinge's two bending axes: a fixed
+    tendon (bx +- by) / sqrt 2 limited to the stop, so that with the joints' own limits a bend
+    in any direction stops within 8 % of bend_limit (a regular octagon round its circle),
+    not at sqrt 2 times it in the square's corners. A fixed tendon's length is the joints'
+    angles in radians."""
+    out = ""
+    c = math.sqrt(0.5)
+    for i in range(arm.segments):
+        stop = arm.bend_limit(i)
+        if not stop:
+            continue
+        for name, sign in (("p", 1), ("m", -1)):
+            out += (
+                f'<fixed name="stop{i}{name}" limited="true" range="{-stop:.6f} {stop:.6f}"{_stop_sol()}>'
+                f'<joint joint="bx{i}" coef="{c:.9f}"/><joint joint="by{i}" coef="{sign * c:.9f}"/></fixed>'
+            )
+    return out
 
 
 def _impedance_actuators(spec: WorldSpec) -> str:
@@ -695,7 +726,8 @@ class PhysicsWorld:
         n = d.nefc
         out = [0.0, 0.0]
         if n:
-            for i in np.flatnonzero(d.efc_type[:n] == self._limit_tendon):
+            # tendons 0 and 1 are the cables (the guides' stops are the others)
+            for i in np.flatnonzero((d.efc_type[:n] == self._limit_tendon) & (d.efc_id[:n] < 2)):
                 out[int(d.efc_id[i])] += float(d.efc_force[i])
         return np.array([max(out[0], 0.0), max(out[1], 0.0)])
 
