@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
-        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth]]
+        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth|seventh]]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -14,7 +14,7 @@ batches of `--workers` processes, asked and told in order, so that a seed gives 
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
 With --free only the parameters named are searched, from the --base study's best and the
-others held at its values (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY: each later study over what
+others held at its values (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, SEVENTH_STUDY: each later study over what
 the one before left loose; a parameter added since a base study is held at the model's
 default, what that study ran with). At
 the end: the best parameters and their objective, each calibration and validation replay's
@@ -262,8 +262,8 @@ THIRD_STUDY = {
     "case_m": 0.146856,
 }
 # The fifth study's best (the third's command again on the fixed stops, 2026-12-24: #278 of
-# 300, objective 0.4744): what sim/physics.py IDENTIFIED_ARM holds. Few guides (three, so two
-# hinges stopped, at 79 and 88 deg), the core on nearly to the tip
+# 300, objective 0.4744): few guides (three, so two hinges stopped, at 79 and 88 deg), the core
+# on nearly to the tip. The seventh started from it
 FIFTH_STUDY = {
     **SECOND_STUDY,
     "spine_tip_d_m": 0.00225836,
@@ -273,7 +273,37 @@ FIFTH_STUDY = {
     "guide_radius": 0.938099,
     "case_m": 0.148979,
 }
-BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "fifth": FIFTH_STUDY}
+# The seventh study's best (`--calibrate push_red,stack_two,dynamic_grasp --validate
+# heat_map_skill --base fifth --free` all 23, 2026-12-24: #282 of 300, objective 0.3202 over
+# the three; the fifth's values 0.3257 there): every value sim/physics.py IDENTIFIED_ARM and
+# sim/replay.py IDENTIFIED hold. (A sixth, all free from the fifth on the first two alone, found
+# 0.4404 with no guides and lifted nothing on the 55 replays but 15 mm: not adopted)
+SEVENTH_STUDY = {
+    "e_pa": 95666.1,
+    "spine_d_m": 0.00550952,
+    "spine_tip_d_m": 0.0023199,
+    "spine_end": 0.942811,
+    "liners": 2,
+    "guides": 4,
+    "guide_fill": 0.708942,
+    "guide_radius": 0.927462,
+    "channel_offset": 0.65386,
+    "channel_taper": 0.546759,
+    "ventral_deg": 226.313,
+    "twist_base_deg": 139.066,
+    "twist_cross": 0.168865,
+    "twist_span": 0.0687052,
+    "twist_hand": 1,
+    "case_m": 0.144318,
+    "pulley_radius_m": 0.00576503,
+    "channel_mu": 0.0452329,
+    "rubber_friction": 0.738009,
+    "stack_two.table_z": -0.0520467,
+    "stack_two.large_d": 0.0977264,
+    "stack_two.small_d": 0.0506206,
+    "stack_two.large_kg": 0.054638,
+}
+BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "fifth": FIFTH_STUDY, "seventh": SEVENTH_STUDY}
 
 
 def held_values(base: dict, free: list[str]) -> dict:
@@ -461,7 +491,7 @@ def main() -> int:
         "--base",
         default="first",
         choices=sorted(BASES),
-        help="with --free: the study whose best is held and started from (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY)",
+        help="with --free: the study whose best is held and started from (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, SEVENTH_STUDY)",
     )
     a = ap.parse_args()
     names = [p[0] for p in PARAMETERS]
