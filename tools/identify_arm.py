@@ -262,8 +262,9 @@ THIRD_STUDY = {
     "case_m": 0.146856,
 }
 # The fifth study's best (the third's command again on the fixed stops, 2026-12-24: #278 of
-# 300, objective 0.4744): few guides (three, so two hinges stopped, at 79 and 88 deg), the core
-# on nearly to the tip. The seventh started from it
+# 300, objective 0.4744): what sim/physics.py IDENTIFIED_ARM holds (and sim/replay.py
+# IDENTIFIED the second's rest). Few guides (three, so two hinges stopped, at 79 and 88 deg),
+# the core on nearly to the tip
 FIFTH_STUDY = {
     **SECOND_STUDY,
     "spine_tip_d_m": 0.00225836,
@@ -275,9 +276,11 @@ FIFTH_STUDY = {
 }
 # The seventh study's best (`--calibrate push_red,stack_two,dynamic_grasp --validate
 # heat_map_skill --base fifth --free` all 23, 2026-12-24: #282 of 300, objective 0.3202 over
-# the three; the fifth's values 0.3257 there): every value sim/physics.py IDENTIFIED_ARM and
-# sim/replay.py IDENTIFIED hold. (A sixth, all free from the fifth on the first two alone, found
-# 0.4404 with no guides and lifted nothing on the 55 replays but 15 mm: not adopted)
+# the three; the fifth's values 0.3257 there). Not adopted: ten of its 23 parameters break a
+# calibration replay at the first 2 % step (its margins, docs/physics.md), where the fifth's
+# values, on the same three replays, break so in one (a fourth guide). A sixth, all
+# free from the fifth on the first two alone, found 0.4404 with no guides and lifted nothing on
+# the 55 replays but 15 mm: not adopted either
 SEVENTH_STUDY = {
     "e_pa": 95666.1,
     "spine_d_m": 0.00550952,

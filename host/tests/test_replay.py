@@ -59,10 +59,11 @@ def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_p
 
 
 def test_the_identified_arm_pulls_as_push_red_did_wraps_stack_twos_cup_and_lifts_dynamic_grasps(seed_dir):
-    # the seventh study's arm (docs/physics.md, "The guides' stops in degrees"), on its three
-    # calibration replays: the pull onto its goal; stack_two's cup reached and wrapped round a
-    # third of its circumference or more (not lifted: the wrap is loose, measured there); and
-    # dynamic_grasp's cylinder grasped as the platform did, lifted more than 10 cm and carried
+    # the fifth study's arm (docs/physics.md, "The guides' stops in degrees"): the calibration
+    # pull onto its goal; stack_two's cup reached and wrapped round a third of its
+    # circumference or more (not lifted: the wrap is loose, measured there); and, not seen by
+    # the study, dynamic_grasp's cylinder grasped as the platform did, lifted more than 10 cm
+    # and carried
     pull = R.replay(seed_dir, "push_red")
     assert pull.ok and pull.diverged == 0, pull.summary()
     stack = R.replay(seed_dir, "stack_two")
