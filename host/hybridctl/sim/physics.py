@@ -292,9 +292,9 @@ class SoftArmSpec:
 # record. A seventh, every parameter free from the fifth with dynamic_grasp's lift in the
 # calibration, reached 0.3202 against the fifth's 0.3257 on its three replays, but ten of its
 # 23 parameters break a calibration replay at the first 2 % step, the fifth's one (a fourth
-# guide): not adopted, a knife's edge.) It pulls as push_red did, lifts dynamic_grasp's cylinder (tilted), and wraps
-# stack_two's cup round half its circumference without squeezing it: the cup stays on the
-# table. Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml [sim]
+# guide): not adopted, a knife's edge.) It pulls as push_red did, lifts dynamic_grasp's
+# cylinder (tilted), and wraps stack_two's cup round half its circumference without
+# squeezing it: the cup stays on the table. Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml [sim]
 # steps) lay issue 15's arm on the table, and have to be revised to grasp beside the object
 # as the recordings do before it can be. The studies' values to six digits; the replay's
 # other unknowns (the pulley's radius, the cables' friction in their channels, the rubber's
