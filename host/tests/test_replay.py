@@ -175,3 +175,19 @@ def test_the_shape_probe_prints_each_segment_against_the_object(seed_dir):
     assert all(len(r) == 7 for r in rows[:-1]) and len(rows[-1]) == 5
     bad = subprocess.run([sys.executable, tool, "--set", "bogus=1"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "bogus" in bad.stdout
+
+
+def test_the_identification_scores_a_grasp_held_tilted_as_short_of_a_lift():
+    # issue 34 item 5: a lift holds the cylinder within 20 deg of upright. The judge passes a
+    # grasp lifted at any tilt (the paper gives none for the dynamic grasp), but the
+    # calibration's score must not: a cylinder carried lying in the wrap, or turned over,
+    # is graded by how upright it was, and only an upright lift scores 0
+    def grasp(tilt: float) -> R.Report:
+        red = R.ObjectReport("red", 0.4, tilt, 0.6, 0.6, 0.0, 0.0, approach_m=0.01, wrap_deg=240.0)
+        z = np.zeros((1, 2))
+        return R.Report("dynamic_grasp", True, "the red was lifted 400 mm", {"red": red}, z, z, z, 30.0, 0)
+
+    assert R.task_score(grasp(5.0)) == 0.0
+    tilted, lying, over = (R.task_score(grasp(t)) for t in (45.0, 80.0, 115.0))
+    assert 0.0 < tilted < lying < over
+    assert over == pytest.approx(1 - 0.09 - 0.1)  # turned over: reached (10 mm off) and wrapped, nothing of the lift

@@ -487,13 +487,15 @@ def task_score(rep: Report) -> float:
     near the object while the cables wound, and wrapped it (the most of its circumference
     touched, up to half). Then stacking: the large cup lifted upright (30 %) and ended on the
     small one (50 %); pulling: the cylinder brought to the goal, upright (80 %); placing:
-    lifted (30 %), then brought to the goal (50 %); a grasp: lifted (50 %) and carried (30 %)."""
-    if rep.ok:
-        return 0.0
+    lifted (30 %), then brought to the goal (50 %); a grasp: lifted (50 %) and carried (30 %).
+    A lift counts as far as it was upright (issue 34 item 5: within 20 deg, then by the
+    cosine of its tilt): a grasp the judge passes held lying or turned over is not yet one."""
     if rep.diverged:
         return 1.2
     scene = SCENES[rep.task]
     a = rep.objects[scene.roles[0]]
+    if rep.ok and (scene.judge != "grasped" or a.tilt_at_lift_deg < UPRIGHT_DEG):
+        return 0.0
     reach = 0.1 * (1.0 - min(a.approach_m / 0.1, 1.0)) if math.isfinite(a.approach_m) else 0.0
     wrap = 0.1 * min(a.wrap_deg / 180.0, 1.0)
     upright = 1.0 if a.tilt_at_lift_deg < UPRIGHT_DEG else max(0.0, math.cos(math.radians(a.tilt_at_lift_deg)))
