@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
-        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth|seventh]]
+        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth|seventh|eighth]]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -14,7 +14,7 @@ batches of `--workers` processes, asked and told in order, so that a seed gives 
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
 With --free only the parameters named are searched, from the --base study's best and the
-others held at its values (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, SEVENTH_STUDY: each later study over what
+others held at its values (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, SEVENTH_STUDY, EIGHTH_STUDY: each later study over what
 the one before left loose; a parameter added since a base study is held at the model's
 default, what that study ran with). At
 the end: the best parameters and their objective, each calibration and validation replay's
@@ -262,8 +262,7 @@ THIRD_STUDY = {
     "case_m": 0.146856,
 }
 # The fifth study's best (the third's command again on the fixed stops, 2026-12-24: #278 of
-# 300, objective 0.4744): what sim/physics.py IDENTIFIED_ARM holds (and sim/replay.py
-# IDENTIFIED the second's rest). Few guides (three, so two hinges stopped, at 79 and 88 deg),
+# 300, objective 0.4744): the arm from then until the eighth study. Few guides (three, so two hinges stopped, at 79 and 88 deg),
 # the core on nearly to the tip
 FIFTH_STUDY = {
     **SECOND_STUDY,
@@ -276,7 +275,8 @@ FIFTH_STUDY = {
 }
 # The seventh study's best (`--calibrate push_red,stack_two,dynamic_grasp --validate
 # heat_map_skill --base fifth --free` all 23, 2026-12-24: #282 of 300, objective 0.3202 over
-# the three; the fifth's values 0.3257 there). Not adopted: ten of its 23 parameters break a
+# the three; the fifth's values 0.3257 there; both under the score before it counted a grasp
+# only as far as it was upright). Not adopted: ten of its 23 parameters break a
 # calibration replay at the first 2 % step (its margins, docs/physics.md), where the fifth's
 # values, on the same three replays, break so in one (a fourth guide). A sixth, all
 # free from the fifth on the first two alone, found 0.4404 with no guides and lifted nothing on
@@ -306,7 +306,36 @@ SEVENTH_STUDY = {
     "stack_two.small_d": 0.0506206,
     "stack_two.large_kg": 0.054638,
 }
-BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "fifth": FIFTH_STUDY, "seventh": SEVENTH_STUDY}
+# The eighth study's best (the seventh's command on the score that counts a lift only as far as
+# it was upright, 2026-12-24: #223 of 300, objective 0.3623 over push_red, stack_two and
+# dynamic_grasp; the fifth's values 0.5447 there): every value sim/physics.py IDENTIFIED_ARM and
+# sim/replay.py IDENTIFIED hold. No guides; the cables' friction in their channels 0.19
+EIGHTH_STUDY = {
+    "e_pa": 75097.4,
+    "spine_d_m": 0.00446789,
+    "spine_tip_d_m": 0.0021017,
+    "spine_end": 0.960989,
+    "liners": 2,
+    "guides": 0,
+    "guide_fill": 0.766428,
+    "guide_radius": 0.923707,
+    "channel_offset": 0.581579,
+    "channel_taper": 0.828676,
+    "ventral_deg": 220.556,
+    "twist_base_deg": 224.053,
+    "twist_cross": 0.20578,
+    "twist_span": 0.0782028,
+    "twist_hand": 1,
+    "case_m": 0.140108,
+    "pulley_radius_m": 0.00653535,
+    "channel_mu": 0.194272,
+    "rubber_friction": 0.613306,
+    "stack_two.table_z": -0.0505048,
+    "stack_two.large_d": 0.0990688,
+    "stack_two.small_d": 0.0575172,
+    "stack_two.large_kg": 0.0276148,
+}
+BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "fifth": FIFTH_STUDY, "seventh": SEVENTH_STUDY, "eighth": EIGHTH_STUDY}
 
 
 def held_values(base: dict, free: list[str]) -> dict:
@@ -494,7 +523,7 @@ def main() -> int:
         "--base",
         default="first",
         choices=sorted(BASES),
-        help="with --free: the study whose best is held and started from (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, SEVENTH_STUDY)",
+        help="with --free: the study whose best is held and started from (FIRST_STUDY, ..., EIGHTH_STUDY)",
     )
     a = ap.parse_args()
     names = [p[0] for p in PARAMETERS]

@@ -59,11 +59,11 @@ def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_p
 
 
 def test_the_identified_arm_pulls_as_push_red_did_wraps_stack_twos_cup_and_lifts_dynamic_grasps(seed_dir):
-    # the fifth study's arm (docs/physics.md, "The guides' stops in degrees"): the calibration
-    # pull onto its goal; stack_two's cup reached and wrapped round a third of its
-    # circumference or more (not lifted: the wrap is loose, measured there); and, not seen by
-    # the study, dynamic_grasp's cylinder grasped as the platform did, lifted more than 10 cm
-    # and carried
+    # the eighth study's arm (docs/physics.md, "The guides' stops in degrees"), on its three
+    # calibration replays: the pull onto its goal; stack_two's cup reached and wrapped round a
+    # third of its circumference or more (not lifted: the wrap is loose, measured there); and
+    # dynamic_grasp's 7 cm, 150 g cylinder (its mass low) grasped as the platform did: lifted
+    # more than 10 cm and carried 20 cm, within item 5's 20 deg of upright
     pull = R.replay(seed_dir, "push_red")
     assert pull.ok and pull.diverged == 0, pull.summary()
     stack = R.replay(seed_dir, "stack_two")
@@ -72,7 +72,7 @@ def test_the_identified_arm_pulls_as_push_red_did_wraps_stack_twos_cup_and_lifts
     grasp = R.replay(seed_dir, "dynamic_grasp")
     red = grasp.objects["red"]
     assert grasp.ok and grasp.diverged == 0, grasp.summary()
-    assert red.lifted_m > 0.1 and red.carried_m > 0.2, grasp.summary()
+    assert red.lifted_m > 0.1 and red.carried_m > 0.2 and red.tilt_at_lift_deg < 20, grasp.summary()
 
 
 def test_the_scene_stands_on_the_table_its_tags_give(seed_dir):

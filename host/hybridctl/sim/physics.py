@@ -90,13 +90,12 @@ wall of boxes, flat goal markers, two walls with an opening between them; sim/ou
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
 The arm identified from the platform's own recordings (issue 34) is IDENTIFIED_ARM below: a
-resin core along nearly the whole length, tapering from 5.1 to 2.3 mm, rigid guides in the
-last three segments whose edges stop the bend where they meet, the channels between the
-skin's taper and the axis, the bending cable on the flange's -x side, a 14.9 cm case. It
-pulls as the recordings did and lifts dynamic_grasp's cylinder, tilted; stack_two's cup it
-wraps round half its circumference and leaves on the table, the wrap loose (under 3 N on
-the cup, the cables at 44-56 N where the real servos stalled at 85-97 N). What was tried,
-measured and is next, with the dated history of this model: docs/physics.md.
+resin core along most of its length, tapering from 4.5 to 2.1 mm, no guides, the channels
+between the skin's taper and the axis, the cables with a capstan friction of 0.19 in them,
+the bending cable on the flange's -x side, a 14.0 cm case. It pulls as the recordings did
+and lifts dynamic_grasp's cylinder upright, the bending cable near its stall (71 of 75 N);
+stack_two's cup it wraps and leaves on the table, the wrap loose. What was tried, measured
+and is next, with the dated history of this model: docs/physics.md.
 """
 
 from __future__ import annotations
@@ -278,45 +277,43 @@ class SoftArmSpec:
 
 
 # The arm identified from the platform's own recordings (issue 34; docs/physics.md,
-# "Identifying the arm"), its calibration push_red's and stack_two's demonstrations replayed
-# untransported, in studies recorded in BENCHMARKS.md (tools/identify_arm.py FIRST_STUDY,
-# SECOND_STUDY, FIFTH_STUDY): `--trials 300 --workers 2 --startup 40 --seed 0` (#297 of 300,
-# objective 0.485) set the rubber, the core's diameter, the liners, the channels and the
-# pulley; the same with --free case_m,guides,guide_fill,twist_base_deg,twist_cross,
-# twist_span,twist_hand,ventral_deg,channel_mu,rubber_friction and stack_two's four (#90,
-# 0.474) set the cables' routing, the frictions and stack_two's scene; the same with --base
-# second --free guides,guide_fill,guide_radius,spine_end,spine_tip_d_m,case_m (the fifth,
-# 2026-12-24: #278 of 300, 0.4744) set the guides, where they meet, the core's length and the
-# case. (The third and fourth studies ran the guides' stops in radians where MJCF reads
-# degrees, a stop near 1 deg that gave way under load; withdrawn, THIRD_STUDY keeps the
-# record. A seventh, every parameter free from the fifth with dynamic_grasp's lift in the
-# calibration, reached 0.3202 against the fifth's 0.3257 on its three replays, but ten of its
-# 23 parameters break a calibration replay at the first 2 % step, the fifth's one (a fourth
-# guide): not adopted, a knife's edge.) It pulls as push_red did, lifts dynamic_grasp's
-# cylinder (tilted), and wraps stack_two's cup round half its circumference without
-# squeezing it: the cup stays on the table. Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml [sim]
-# steps) lay issue 15's arm on the table, and have to be revised to grasp beside the object
-# as the recordings do before it can be. The studies' values to six digits; the replay's
-# other unknowns (the pulley's radius, the cables' friction in their channels, the rubber's
-# on plastic, stack_two's cups) are in sim/replay.py's IDENTIFIED.
+# "Identifying the arm"), in studies recorded in BENCHMARKS.md (tools/identify_arm.py
+# FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, EIGHTH_STUDY): the first two (`--trials 300
+# --workers 2 --startup 40 --seed 0`, then --free the routing, the frictions, stack_two's
+# scene) and the fifth (--base second --free the guides, where they meet, the core's length
+# and the case) calibrated on push_red's and stack_two's demonstrations; the eighth, every
+# value here (`--calibrate push_red,stack_two,dynamic_grasp --validate heat_map_skill --base
+# fifth --free` all 23, 2026-12-24: #223 of 300, 0.3623), on dynamic_grasp's lift too, with
+# a lift counted only as far as it was upright. (The third and fourth studies ran the guides'
+# stops in radians where MJCF reads degrees, a stop near 1 deg that gave way under load:
+# withdrawn, THIRD_STUDY keeps the record. The seventh, the eighth's command on a score
+# blind to a grasp's tilt, sat on a knife's edge in ten parameters: not adopted.) It pulls
+# as push_red did and lifts dynamic_grasp's 7 cm, 150 g cylinder 42 cm, upright (9 deg), in
+# its demonstration and three of its ten trials; stack_two's cup it wraps without squeezing
+# it, and the cup stays on the table. Not yet the rig's arm: the tasks' scripted
+# demonstrations (tasks/*.toml [sim] steps) lay issue 15's arm on the table, and have to be
+# revised to grasp beside the object as the recordings do before it can be. The studies'
+# values to six digits; the replay's other unknowns (the pulley's radius, the cables'
+# friction in their channels, the rubber's on plastic, stack_two's cups) are in
+# sim/replay.py's IDENTIFIED.
 IDENTIFIED_ARM = SoftArmSpec(
-    e_pa=98364.19,
-    spine_d_m=0.00509498,
-    spine_tip_d_m=0.00225836,
-    spine_end=0.988609,
+    e_pa=75097.4,
+    spine_d_m=0.00446789,
+    spine_tip_d_m=0.0021017,
+    spine_end=0.960989,
     liners=2,
-    guides=3,
-    guide_fill=0.603033,
-    guide_radius=0.938099,
-    channel_offset=0.656661,
-    channel_taper=0.619607,
+    guides=0,
+    guide_fill=0.766428,
+    guide_radius=0.923707,
+    channel_offset=0.581579,
+    channel_taper=0.828676,
     routing="paper",
-    ventral_deg=221.188,
-    twist_base_deg=160.501,
-    twist_cross=0.155462,
-    twist_span=0.0563001,
+    ventral_deg=220.556,
+    twist_base_deg=224.053,
+    twist_cross=0.20578,
+    twist_span=0.0782028,
     twist_hand=1,
-    case_m=0.148979,
+    case_m=0.140108,
 )
 
 

@@ -130,14 +130,14 @@ class Params:
 # replay's defaults
 IDENTIFIED = Params(
     arm=IDENTIFIED_ARM,
-    channel_mu=0.0190766,
-    pulley_radius_m=0.00527076,
-    rubber_friction=0.777661,
+    channel_mu=0.194272,
+    pulley_radius_m=0.00653535,
+    rubber_friction=0.613306,
     scene={
-        "stack_two.table_z": -0.049717,
-        "stack_two.large_d": 0.0981657,
-        "stack_two.small_d": 0.0512444,
-        "stack_two.large_kg": 0.0518539,
+        "stack_two.table_z": -0.0505048,
+        "stack_two.large_d": 0.0990688,
+        "stack_two.small_d": 0.0575172,
+        "stack_two.large_kg": 0.0276148,
     },
 )
 # issue 15's arm, the physics rig's until the tasks grasp as the recordings do
