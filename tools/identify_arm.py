@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
-        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth|seventh|eighth]]
+        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth|seventh|eighth|ninth]]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -14,7 +14,7 @@ batches of `--workers` processes, asked and told in order, so that a seed gives 
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
 With --free only the parameters named are searched, from the --base study's best and the
-others held at its values (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, SEVENTH_STUDY, EIGHTH_STUDY: each later study over what
+others held at its values (FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, SEVENTH_STUDY, EIGHTH_STUDY, NINTH_STUDY: each later study over what
 the one before left loose; a parameter added since a base study is held at the model's
 default, what that study ran with). At
 the end: the best parameters and their objective, each calibration and validation replay's
@@ -309,7 +309,7 @@ SEVENTH_STUDY = {
 # The eighth study's best (the seventh's command on the score that counts a lift only as far as
 # it was upright, 2026-12-24: #223 of 300, objective 0.3623 over push_red, stack_two and
 # dynamic_grasp; the fifth's values 0.5447 there): every value sim/physics.py IDENTIFIED_ARM and
-# sim/replay.py IDENTIFIED hold. No guides; the cables' friction in their channels 0.19
+# sim/replay.py IDENTIFIED held until the ninth. No guides; the cables' friction in their channels 0.19
 EIGHTH_STUDY = {
     "e_pa": 75097.4,
     "spine_d_m": 0.00446789,
@@ -335,7 +335,45 @@ EIGHTH_STUDY = {
     "stack_two.small_d": 0.0575172,
     "stack_two.large_kg": 0.0276148,
 }
-BASES = {"first": FIRST_STUDY, "second": SECOND_STUDY, "fifth": FIFTH_STUDY, "seventh": SEVENTH_STUDY, "eighth": EIGHTH_STUDY}
+# The ninth study's best (the eighth's command from the eighth's best, on the score that also
+# counts a lift only as far as it was held: a cylinder flung up and let fall scores by the share
+# of the recording's hold it was kept for, 2026-12-24: #211 of 300, objective 0.3313 over
+# push_red, stack_two and dynamic_grasp; the eighth's values 0.5414 there, their cylinder
+# dropped from 40 cm): every value sim/physics.py IDENTIFIED_ARM and sim/replay.py IDENTIFIED
+# hold. Five guides over 86 % of their segments, the core 5.4 -> 2.6 mm over 85 % of the length
+NINTH_STUDY = {
+    "e_pa": 66935.0,
+    "spine_d_m": 0.00535866,
+    "spine_tip_d_m": 0.00258816,
+    "spine_end": 0.854288,
+    "liners": 2,
+    "guides": 5,
+    "guide_fill": 0.856458,
+    "guide_radius": 0.874231,
+    "channel_offset": 0.62105,
+    "channel_taper": 0.915827,
+    "ventral_deg": 226.738,
+    "twist_base_deg": 235.199,
+    "twist_cross": 0.202987,
+    "twist_span": 0.198615,
+    "twist_hand": 1,
+    "case_m": 0.142863,
+    "pulley_radius_m": 0.00612226,
+    "channel_mu": 0.109854,
+    "rubber_friction": 0.678154,
+    "stack_two.table_z": -0.0526074,
+    "stack_two.large_d": 0.0953628,
+    "stack_two.small_d": 0.064148,
+    "stack_two.large_kg": 0.0452012,
+}
+BASES = {
+    "first": FIRST_STUDY,
+    "second": SECOND_STUDY,
+    "fifth": FIFTH_STUDY,
+    "seventh": SEVENTH_STUDY,
+    "eighth": EIGHTH_STUDY,
+    "ninth": NINTH_STUDY,
+}
 
 
 def held_values(base: dict, free: list[str]) -> dict:
@@ -523,7 +561,7 @@ def main() -> int:
         "--base",
         default="first",
         choices=sorted(BASES),
-        help="with --free: the study whose best is held and started from (FIRST_STUDY, ..., EIGHTH_STUDY)",
+        help="with --free: the study whose best is held and started from (FIRST_STUDY, ..., NINTH_STUDY)",
     )
     a = ap.parse_args()
     names = [p[0] for p in PARAMETERS]

@@ -64,7 +64,8 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
     values = tool.identified_values()
     names = {p[0] for p in tool.PARAMETERS}
     assert set(values) == names and set(tool.THIRD_STUDY) == set(tool.FIFTH_STUDY) == set(tool.EIGHTH_STUDY) == names
-    assert values == tool.EIGHTH_STUDY  # the code holds the eighth study's best
+    assert set(tool.NINTH_STUDY) == names
+    assert values == tool.NINTH_STUDY  # the code holds the ninth study's best
     assert set(tool.FIRST_STUDY) == set(tool.SECOND_STUDY) == names - {"guide_radius"}  # added with the third
     for name, lo, hi, kind, _src in tool.PARAMETERS:
         if kind == "hand":

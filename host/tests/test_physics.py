@@ -7,7 +7,6 @@ paper's dimensions and Ecoflex 00-50's data-sheet values.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import re
@@ -549,12 +548,32 @@ def test_the_guides_stop_each_hinge_where_their_edges_meet_and_not_before():
     must be bend_limit's angle (rad), on both bending axes and their diagonals. Pulled to the
     recordings' stall (85-97 N), the guided hinges bend to their stops and past them only by
     the soft constraint's give (MuJoCo's default impedance: 19 % at 109 N, measured); below
-    the stops they bend freely. The arm: the identified one with the third study's guides
-    and core (guides in 18 of its 20 segments over 77 % of each, their radius two thirds of
-    the local one: stops of 24-66 deg; the core ending at a third of the length), an arm with
-    many stops whatever the identification holds."""
-    arm = dataclasses.replace(
-        P.IDENTIFIED_ARM, guides=18, guide_fill=0.77, guide_radius=0.67, spine_end=0.333417, spine_tip_d_m=0.00312573
+    the stops they bend freely. The arm: the eighth study's (tools/identify_arm.py
+    EIGHTH_STUDY, stated here so that a new study does not move it) with the third study's
+    guides and core (guides in 18 of its 20 segments over 77 % of each, their radius two
+    thirds of the local one: stops of 24-66 deg; the core ending at a third of the length),
+    an arm with many stops whatever the identification holds."""
+    eighth = dict(
+        e_pa=75097.4,
+        spine_d_m=0.00446789,
+        liners=2,
+        channel_offset=0.581579,
+        channel_taper=0.828676,
+        ventral_deg=220.556,
+        twist_base_deg=224.053,
+        twist_cross=0.20578,
+        twist_span=0.0782028,
+        twist_hand=1,
+        case_m=0.140108,
+    )
+    arm = P.SoftArmSpec(
+        routing="paper",
+        **eighth,
+        guides=18,
+        guide_fill=0.77,
+        guide_radius=0.67,
+        spine_end=0.333417,
+        spine_tip_d_m=0.00312573,
     )
     w = P.PhysicsWorld(P.WorldSpec(arm=arm, gravity=0.0))
     m = w.model

@@ -59,11 +59,11 @@ def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_p
 
 
 def test_the_identified_arm_pulls_as_push_red_did_wraps_stack_twos_cup_and_lifts_dynamic_grasps(seed_dir):
-    # the eighth study's arm (docs/physics.md, "The guides' stops in degrees"), on its three
-    # calibration replays: the pull onto its goal; stack_two's cup reached and wrapped round a
-    # third of its circumference or more (not lifted: the wrap is loose, measured there); and
-    # dynamic_grasp's 7 cm, 150 g cylinder (its mass low) grasped as the platform did: lifted
-    # more than 10 cm and carried 20 cm, within item 5's 20 deg of upright
+    # the ninth study's arm (docs/physics.md, "Held, not flung"), on its three calibration
+    # replays: the pull onto its goal; stack_two's cup reached and wrapped round a third of its
+    # circumference or more (not lifted: the wrap is loose, measured there); and dynamic_grasp's
+    # 7 cm, 150 g cylinder (its mass low) grasped as the platform did: lifted more than 10 cm
+    # within item 5's 20 deg of upright, carried 20 cm, and set down, not dropped (the judge)
     pull = R.replay(seed_dir, "push_red")
     assert pull.ok and pull.diverged == 0, pull.summary()
     stack = R.replay(seed_dir, "stack_two")
@@ -191,3 +191,85 @@ def test_the_identification_scores_a_grasp_held_tilted_as_short_of_a_lift():
     tilted, lying, over = (R.task_score(grasp(t)) for t in (45.0, 80.0, 115.0))
     assert 0.0 < tilted < lying < over
     assert over == pytest.approx(1 - 0.09 - 0.1)  # turned over: reached (10 mm off) and wrapped, nothing of the lift
+
+
+def _hold(samples) -> R.Hold:
+    h = R.Hold()
+    for height, touching in samples:
+        h.update(height, touching)
+    return h
+
+
+def test_a_hold_that_ends_in_the_air_with_a_fall_is_a_drop_and_one_set_down_is_not():
+    up = [(0.005 + 0.02 * i, True) for i in range(20)]  # wound and lifted 0.4 m over 1 s, touching
+    fall = [(max(0.0, 0.38 - 0.05 * i * i), False) for i in range(10)]
+    dropped = _hold(up + fall)
+    assert dropped.longest == 19 and dropped.dropped_m == pytest.approx(0.385) and dropped.drop_sample == 20
+    # the same lift set down again: on the table (its bottom under LIFTED_M when let go) ...
+    down = [(0.385 - 0.02 * i, True) for i in range(20)] + [(0.0, False)] * 10
+    assert _hold(up + down).dropped_m == 0.0
+    # ... or on another object (let go of 7 cm up, and it stays there)
+    on_cup = [(0.385 - 0.0158 * i, True) for i in range(20)] + [(0.07, False)] * 10
+    assert _hold(up + on_cup).dropped_m == 0.0
+    # knocked flying is never held, so never dropped
+    knocked = [(0.02 * i, i < 3) for i in range(1, 10)] + [(0.0, False)] * 10
+    k = _hold(knocked)
+    assert k.longest < R.HELD_SAMPLES and k.dropped_m == 0.0
+
+
+def test_a_recordings_hold_lasts_from_its_cables_wound_to_their_release():
+    rate = R.RATE_HZ
+    t = np.arange(0.0, 20.0, 1 / rate)
+    wound = np.clip((t - 2.0) / 2.0, 0, 1) * -5000  # wound over 2-4 s
+    wound[t > 12.0] = np.minimum(-5000 + (t[t > 12.0] - 12.0) * 2000, 0.0)  # let out from 12 s
+    ticks = np.stack([wound, 0.8 * wound], axis=1)
+    spike = ticks.copy()
+    spike[int(11 * rate) : int(11 * rate) + 3] *= 1.08  # a squeeze of three samples while setting down
+    # 95 % of the wind at 3.9 s, a tenth let out at 12.25 s
+    assert R.wound_hold_s(ticks) == pytest.approx(12.25 - 3.9, abs=1.5 / rate)
+    assert R.wound_hold_s(spike) == pytest.approx(R.wound_hold_s(ticks))
+    assert R.wound_hold_s(np.zeros((100, 2))) == 0.0
+
+
+def test_the_identification_scores_a_cylinder_dropped_by_how_long_it_was_held():
+    # flung up and let fall is not a grasp: the judge fails it and the score counts its lift by
+    # the share of the recording's hold the arm kept it for
+    def grasp(held_s: float, dropped_m: float) -> R.Report:
+        red = R.ObjectReport("red", 0.4, 5.0, 0.3, 0.6, 0.0, 0.0, 0.01, 240.0, held_s, dropped_m, 8.9)
+        z = np.zeros((1, 2))
+        return R.Report("dynamic_grasp", dropped_m == 0, "", {"red": red}, z, z, z, 30.0, 0, hold_s=6.0)
+
+    kept, short, brief = (R.task_score(grasp(s, d)) for s, d in ((6.0, 0.0), (3.0, 0.4), (0.6, 0.4)))
+    assert kept == 0.0 < short < brief
+    assert short == pytest.approx(1 - 0.09 - 0.1 - 0.5 * 3 / 6 - 0.3 * 3 / 6)
+
+
+def _lift(seed_dir: str, kg: float) -> R.Report:
+    return R.replay(seed_dir, "dynamic_grasp", R.with_scene(R.IDENTIFIED, **{"dynamic_grasp.red_kg": kg}), carry=R.Carry())
+
+
+def test_the_identified_arm_lifts_carries_and_holds_a_cylinder_and_a_heavy_one_less_well(seed_dir):
+    # issue 34 item 5, on dynamic_grasp's own grasp (the wrap beside the 7 cm cylinder, its mass
+    # low, the way the platform made it): where the recording's lift ends, a script carries the
+    # flange 20 cm in 2 s and holds it 5 s. The 150 g cylinder must come with it, held all the
+    # while (the 7 s at the replay's 20 Hz, to a sample). The measure by which a 300 g one is
+    # held less well than a 75 g one: how long it stays held from the script's start, then how
+    # high it ends
+    mid = _lift(seed_dir, 0.15)
+    c = mid.carry
+    assert c is not None and c.started, mid.summary()
+    assert c.start_height_m >= 0.1 and c.carried_m >= 0.19, c.line()
+    assert c.held_s >= 7.0 - 1 / R.RATE_HZ and c.end_height_m >= c.start_height_m - 0.02, c.line()
+    light, heavy = _lift(seed_dir, 0.075).carry, _lift(seed_dir, 0.3).carry
+    assert light is not None and heavy is not None
+    assert (heavy.held_s, heavy.end_height_m) < (light.held_s, light.end_height_m), (light.line(), heavy.line())
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 34 item 5's 20 deg: the ninth study's arm holds the 150 g cylinder through the carry and the hold at "
+    "18-21 deg (docs/physics.md, the ninth study); strict, so that the arm that meets it says so",
+)
+def test_the_identified_arm_holds_the_cylinder_within_20_deg_of_upright(seed_dir):
+    c = _lift(seed_dir, 0.15).carry
+    assert c is not None and c.started and c.max_tilt_deg <= 20, c.line() if c else ""

@@ -90,11 +90,12 @@ wall of boxes, flat goal markers, two walls with an opening between them; sim/ou
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
 The arm identified from the platform's own recordings (issue 34) is IDENTIFIED_ARM below: a
-resin core along most of its length, tapering from 4.5 to 2.1 mm, no guides, the channels
-between the skin's taper and the axis, the cables with a capstan friction of 0.19 in them,
-the bending cable on the flange's -x side, a 14.0 cm case. It pulls as the recordings did
-and lifts dynamic_grasp's cylinder upright, the bending cable near its stall (71 of 75 N);
-stack_two's cup it wraps and leaves on the table, the wrap loose. What was tried, measured
+resin core along 85 % of its length, tapering from 5.4 to 2.6 mm, five guides at the tip (its
+last four hinges stop at 28-41 deg), the channels between the skin's taper and the axis, the
+cables with a capstan friction of 0.11 in them, the bending cable on the flange's -x side, a
+14.3 cm case. It pulls as the recordings did, and it lifts dynamic_grasp's cylinder, holds it
+and sets it down, both cables at their servos' stall (75-80 N) as the real ones were at their
+current limit; stack_two's cup it wraps and leaves on the table, the wrap loose. What was tried, measured
 and is next, with the dated history of this model: docs/physics.md.
 """
 
@@ -278,42 +279,44 @@ class SoftArmSpec:
 
 # The arm identified from the platform's own recordings (issue 34; docs/physics.md,
 # "Identifying the arm"), in studies recorded in BENCHMARKS.md (tools/identify_arm.py
-# FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, EIGHTH_STUDY): the first two (`--trials 300
-# --workers 2 --startup 40 --seed 0`, then --free the routing, the frictions, stack_two's
+# FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, EIGHTH_STUDY, NINTH_STUDY): the first two (`--trials
+# 300 --workers 2 --startup 40 --seed 0`, then --free the routing, the frictions, stack_two's
 # scene) and the fifth (--base second --free the guides, where they meet, the core's length
-# and the case) calibrated on push_red's and stack_two's demonstrations; the eighth, every
-# value here (`--calibrate push_red,stack_two,dynamic_grasp --validate heat_map_skill --base
-# fifth --free` all 23, 2026-12-24: #223 of 300, 0.3623), on dynamic_grasp's lift too, with
-# a lift counted only as far as it was upright. (The third and fourth studies ran the guides'
-# stops in radians where MJCF reads degrees, a stop near 1 deg that gave way under load:
-# withdrawn, THIRD_STUDY keeps the record. The seventh, the eighth's command on a score
-# blind to a grasp's tilt, sat on a knife's edge in ten parameters: not adopted.) It pulls
-# as push_red did and lifts dynamic_grasp's 7 cm, 150 g cylinder 42 cm, upright (9 deg), in
-# its demonstration and three of its ten trials; stack_two's cup it wraps without squeezing
-# it, and the cup stays on the table. Not yet the rig's arm: the tasks' scripted
-# demonstrations (tasks/*.toml [sim] steps) lay issue 15's arm on the table, and have to be
-# revised to grasp beside the object as the recordings do before it can be. The studies'
-# values to six digits; the replay's other unknowns (the pulley's radius, the cables'
-# friction in their channels, the rubber's on plastic, stack_two's cups) are in
-# sim/replay.py's IDENTIFIED.
+# and the case) calibrated on push_red's and stack_two's demonstrations; the eighth
+# (`--calibrate push_red,stack_two,dynamic_grasp --validate heat_map_skill --base fifth --free`
+# all 23) on dynamic_grasp's lift too, counted only as far as it was upright; the ninth, every
+# value here (the eighth's command with `--base eighth`, 2026-12-24: #211 of 300, 0.3313), on
+# a score that also counts a lift only as far as it was held, for the eighth's cylinder was
+# flung up 42 cm and let fall. (The third and fourth studies ran the guides' stops in radians
+# where MJCF reads degrees, a stop near 1 deg that gave way under load: withdrawn, THIRD_STUDY
+# keeps the record. The seventh, on a score blind to a grasp's tilt, sat on a knife's edge in
+# ten parameters: not adopted.) It pulls as push_red did; it lifts dynamic_grasp's 7 cm,
+# 150 g cylinder 44 cm at 18 deg, carries it and sets it down, in its demonstration and nine
+# of its ten trials, and holds it through a scripted 20 cm carry and 5 s (issue 34 item 5, at
+# 18-21 deg); stack_two's cup it wraps without squeezing it, and the cup stays on the table.
+# Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml [sim] steps) lay
+# issue 15's arm on the table, and have to be revised to grasp beside the object as the
+# recordings do before it can be. The studies' values to six digits; the replay's other
+# unknowns (the pulley's radius, the cables' friction in their channels, the rubber's on
+# plastic, stack_two's cups) are in sim/replay.py's IDENTIFIED.
 IDENTIFIED_ARM = SoftArmSpec(
-    e_pa=75097.4,
-    spine_d_m=0.00446789,
-    spine_tip_d_m=0.0021017,
-    spine_end=0.960989,
+    e_pa=66935.0,
+    spine_d_m=0.00535866,
+    spine_tip_d_m=0.00258816,
+    spine_end=0.854288,
     liners=2,
-    guides=0,
-    guide_fill=0.766428,
-    guide_radius=0.923707,
-    channel_offset=0.581579,
-    channel_taper=0.828676,
+    guides=5,
+    guide_fill=0.856458,
+    guide_radius=0.874231,
+    channel_offset=0.62105,
+    channel_taper=0.915827,
     routing="paper",
-    ventral_deg=220.556,
-    twist_base_deg=224.053,
-    twist_cross=0.20578,
-    twist_span=0.0782028,
+    ventral_deg=226.738,
+    twist_base_deg=235.199,
+    twist_cross=0.202987,
+    twist_span=0.198615,
     twist_hand=1,
-    case_m=0.140108,
+    case_m=0.142863,
 )
 
 

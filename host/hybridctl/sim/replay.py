@@ -130,14 +130,14 @@ class Params:
 # replay's defaults
 IDENTIFIED = Params(
     arm=IDENTIFIED_ARM,
-    channel_mu=0.194272,
-    pulley_radius_m=0.00653535,
-    rubber_friction=0.613306,
+    channel_mu=0.109854,
+    pulley_radius_m=0.00612226,
+    rubber_friction=0.678154,
     scene={
-        "stack_two.table_z": -0.0505048,
-        "stack_two.large_d": 0.0990688,
-        "stack_two.small_d": 0.0575172,
-        "stack_two.large_kg": 0.0276148,
+        "stack_two.table_z": -0.0526074,
+        "stack_two.large_d": 0.0953628,
+        "stack_two.small_d": 0.064148,
+        "stack_two.large_kg": 0.0452012,
     },
 )
 # issue 15's arm, the physics rig's until the tasks grasp as the recordings do
@@ -156,6 +156,9 @@ class ObjectReport:
     end_off_table_m: float
     approach_m: float = math.nan  # while the recording winds its cables: how close the arm comes (mean of the closest)
     wrap_deg: float = 0.0  # the most of its circumference the arm touched at once, seen from above, within its height
+    held_s: float = 0.0  # its longest hold (off the table and touching the arm)
+    dropped_m: float = 0.0  # the highest it was let go of in the air and fell from (0: never dropped)
+    dropped_at_s: float = math.nan  # and when (the replay's time)
 
     def line(self) -> str:
         what = (
@@ -168,6 +171,7 @@ class ObjectReport:
             + (f", {self.end_off_table_m * 1000:.0f} mm off the table" if self.end_off_table_m > LIFTED_M else "")
             + (f"; the arm {self.approach_m * 1000:.0f} mm off it while winding" if math.isfinite(self.approach_m) else "")
             + (f", round {self.wrap_deg:.0f} deg of it" if self.wrap_deg > 0 else "")
+            + (f"; dropped from {self.dropped_m * 1000:.0f} mm at {self.dropped_at_s:.1f} s" if self.dropped_m > 0 else "")
         )
 
 
@@ -184,6 +188,8 @@ class Report:
     diverged: int
     end_gap_m: float = math.nan  # the first role's object from the second at the end
     start_gap_m: float = math.nan  # and at the start
+    carry: CarryReport | None = None  # item 5's scripted carry after the grasp (replay(carry=...))
+    hold_s: float = math.nan  # how long the recording kept its cables wound: from wound to their release
 
     def summary(self) -> str:
         return f"{self.task}: {'OK' if self.ok else 'no'} ({self.verdict}); " + "; ".join(o.line() for o in self.objects.values())
@@ -231,10 +237,10 @@ def world_of(scene: Scene, keypoints: dict, params: Params) -> tuple[WorldSpec, 
         if o.kind == "marker":
             objs.append(MarkerSpec(o.name, float(p[0]), float(p[1]), o.diameter_m))
             continue
-        d, m = o.diameter_m, o.mass_kg
-        if scene.task == "stack_two":
-            d = sp.get(f"stack_two.{o.name}_d", d)
-            m = sp.get("stack_two.large_kg", m) if o.name == "large" else m
+        # the scene's unknowns by name (stack_two's cups, identified), or an object changed for
+        # a test ("dynamic_grasp.red_kg": item 5's heavier and lighter cylinders)
+        d = sp.get(f"{scene.task}.{o.name}_d", o.diameter_m)
+        m = sp.get(f"{scene.task}.{o.name}_kg", o.mass_kg)
         h = float(p[2]) - table  # the tag on its top
         objs.append(CylinderSpec(o.name, float(p[0]), float(p[1]), d, h, m, o.friction, ballast=o.ballast))
     return WorldSpec(arm=params.arm, objects=objs, table_z=table), table
@@ -269,6 +275,46 @@ def _wrap_deg(w: PhysicsWorld, name: str, seg_ids: list[int], seg_r: np.ndarray,
 
 
 HELD_SAMPLES = 10  # off the table and touching the arm for 0.5 s: held, not knocked flying
+DROP_M = 0.03  # a hold that ends with the object falling this far within HELD_SAMPLES: dropped
+
+
+class Hold:
+    """One object's hold over a replay, sample by sample: held (off the table and touching the
+    arm for HELD_SAMPLES in a row), the longest hold, and whether a hold ended in a fall (the
+    object let go of in the air and falling DROP_M or more within the next HELD_SAMPLES; set
+    down on the table or on another object, it does not fall)."""
+
+    def __init__(self) -> None:
+        self.run = 0  # samples in a row off the table and touching the arm
+        self.longest = 0
+        self.dropped_m = 0.0  # the highest a hold ended in a fall from (its bottom over the table)
+        self.drop_sample = -1
+        self.k = -1
+        self._last_h = 0.0
+        self._watch: list[float] | None = None  # [height let go at, samples left, lowest since, sample]
+
+    @property
+    def held(self) -> bool:
+        return self.run >= HELD_SAMPLES
+
+    def update(self, h: float, touching: bool) -> None:
+        self.k += 1
+        if self._watch is not None:
+            w = self._watch
+            w[1] -= 1
+            w[2] = min(w[2], h)
+            if w[0] - w[2] >= DROP_M and w[0] > self.dropped_m:
+                self.dropped_m, self.drop_sample = w[0], int(w[3])
+            if w[1] <= 0:
+                self._watch = None
+        if h > LIFTED_M and touching:
+            self.run += 1
+            self.longest = max(self.longest, self.run)
+        else:
+            if self.held:
+                self._watch = [self._last_h, float(HELD_SAMPLES), h, float(self.k)]
+            self.run = 0
+        self._last_h = h
 
 
 def _held(w: PhysicsWorld, name: str, seg_ids: list[int], seg_r: np.ndarray, half: float) -> bool:
@@ -282,6 +328,79 @@ def _held(w: PhysicsWorld, name: str, seg_ids: list[int], seg_r: np.ndarray, hal
     radial = np.hypot(loc[:, 0], loc[:, 1]) - o.diameter_m / 2 - seg_r
     axial = np.abs(loc[:, 2]) - o.height_m / 2 - seg_r
     return bool(np.any(np.maximum(radial, axial) < 0.01))
+
+
+@dataclass
+class Carry:
+    """Issue 34 item 5's lift, after a recording's own grasp: where the recording's lift ends
+    (its tool, `lift_m` or more above where it began to wind, stops rising), and if it has the
+    object held `lift_m` off the table there, the recording stops and a script takes over: the
+    flange carried `carry_m` towards the robot (-x of panda_link0, level, its orientation and
+    the servos' goals kept) in `carry_s` on a minimum-jerk profile, then held still `hold_s`."""
+
+    lift_m: float = 0.10
+    carry_m: float = 0.20
+    carry_s: float = 2.0
+    hold_s: float = 5.0
+
+
+@dataclass
+class CarryReport:
+    started: bool  # the recording had the object held lift_m up, and the script ran
+    start_height_m: float = 0.0  # the object's bottom over the table when the script took over
+    carried_m: float = 0.0  # how far the object went horizontally over the carry
+    max_tilt_deg: float = 0.0  # its largest tilt over the carry and the hold
+    end_height_m: float = 0.0  # its bottom over the table at the end of the hold (0: on it)
+    held_s: float = 0.0  # how long it stayed held (off the table, touching the arm) from the script's start
+    slip_m: float = 0.0  # how far it slid down the arm: its fall relative to the flange, start to end
+
+    def line(self) -> str:
+        if not self.started:
+            return "never held off the table: not carried"
+        return (
+            f"from {self.start_height_m * 1000:.0f} mm up: carried {self.carried_m * 1000:.0f} mm, held {self.held_s:.1f} s, "
+            f"ends {self.end_height_m * 1000:.0f} mm up, tilted at most {self.max_tilt_deg:.0f} deg, slid {self.slip_m * 1000:.0f} mm"
+        )
+
+
+def _carry(w: PhysicsWorld, bus, name: str, table: float, carry: Carry, held_now) -> CarryReport:
+    """The scripted carry and hold, from where the world is (the servos keep their goals)."""
+    p0, q0 = w.target()
+    p1 = p0 + np.array([-carry.carry_m, 0.0, 0.0])
+    start = w.body_pos(name).copy()
+    h0 = _bottom(w, name) - table
+    rel0 = float(w.flange_pos()[2] - start[2])
+    max_tilt, held_s, still = _tilt(w, name), 0.0, True
+    n_carry, n_hold = int(round(carry.carry_s / STEP_S)), int(round(carry.hold_s / STEP_S))
+    per = int(round(1.0 / RATE_HZ / STEP_S))
+    carried_m = 0.0
+    for i in range(n_carry + n_hold):
+        u = min(1.0, (i + 1) / n_carry)
+        w.set_target(p0 + (p1 - p0) * (u * u * u * (10 + u * (-15 + 6 * u))), q0)
+        bus.step(STEP_S)
+        w.set_pull(bus.pulled_m())
+        w.step(1)
+        for pulley, t in zip(bus.loads, w.tension()):
+            pulley.tension_n = float(t)
+        if i + 1 == n_carry:
+            carried_m = float(np.hypot(*(w.body_pos(name)[:2] - start[:2])))
+        if (i + 1) % per == 0:
+            max_tilt = max(max_tilt, _tilt(w, name))
+            still = still and _bottom(w, name) - table > LIFTED_M and held_now()
+            if still:
+                held_s += per * STEP_S
+        if w.diverged():
+            break
+    end = w.body_pos(name)
+    return CarryReport(
+        True,
+        h0,
+        carried_m,
+        max_tilt,
+        max(0.0, _bottom(w, name) - table),
+        held_s,
+        float(w.flange_pos()[2] - end[2]) - rel0,
+    )
 
 
 # a replay may stop once the recording has taken its tool this far from where it wound the
@@ -298,6 +417,7 @@ def replay(
     max_s: float | None = None,
     early_stop: bool = False,
     target: str | None = None,
+    carry: Carry | None = None,
 ) -> Report:
     """Replay one seed demonstration on the physics; `record(t_s, world, bus)` is called every
     RECORD_S of it (to write a recording). With `early_stop` (an identification's many
@@ -306,7 +426,9 @@ def replay(
     demonstration is first transported to that trial's keypoints with the paper's settings
     (transport.Options()'s defaults: a translation, the offsets kept in the world frame) and
     the objects stand where the platform's camera saw them in that trial: the recorded trials
-    as the platform ran them, on the physics."""
+    as the platform ran them, on the physics. With `carry` (item 5's lift) the recording gives
+    way to the scripted carry and hold once it has its object held `carry.lift_m` up; the
+    report's `carry` says how that went."""
     params = params or IDENTIFIED
     scene = SCENES[task]
     demo, kp = load(seed_dir, task)
@@ -351,13 +473,19 @@ def replay(
     seg_r = np.array([spec.arm.segment(i)[0] for i in range(spec.arm.segments)])
     radius = {o.name: o.diameter_m / 2 for o in spec.objects if isinstance(o, CylinderSpec)}
     winding = np.r_[False, np.abs(np.diff(ticks, axis=0)).max(axis=1) > 5]  # the cables being wound, by the recording
+    carry_rep = CarryReport(False) if carry is not None else None
     gaps: dict[str, list[float]] = {k: [] for k in names}
     wraps = dict.fromkeys(names, 0.0)
-    held_for = dict.fromkeys(names, 0)  # samples in a row off the table and touching the arm
+    holds = {k: Hold() for k in names}
     role = scene.roles[0]
     wound_k = int(np.argmax(winding)) if winding.any() else len(winding)
     wound_at = demo["position_m"][min(wound_k, len(winding) - 1)]
     per = int(round(1.0 / RATE_HZ / STEP_S))
+    lifted_k = -1  # with `carry`: where the recording's lift ends (its tool stops rising, lift_m up or more)
+    if carry is not None:
+        z = demo["position_m"][:, 2]
+        up = [k for k in range(wound_k, n - 1) if z[k] - wound_at[2] >= carry.lift_m and z[k + 1] <= z[k]]
+        lifted_k = up[0] if up else n - 1
     for k in range(n):
         k1 = min(k + 1, n - 1)
         for j in range(per):
@@ -386,8 +514,8 @@ def replay(
         for name in names:
             p = w.body_pos(name)
             h = _bottom(w, name) - table
-            held_for[name] = held_for[name] + 1 if h > LIFTED_M and _held(w, name, seg_ids, seg_r, spec.arm.seg_len / 2) else 0
-            held = held_for[name] >= HELD_SAMPLES
+            holds[name].update(h, _held(w, name, seg_ids, seg_r, spec.arm.seg_len / 2))
+            held = holds[name].held
             if held and h > lifted[name]:
                 lifted[name], tilt_lift[name] = h, _tilt(w, name)
             if held:
@@ -396,6 +524,12 @@ def replay(
                 last_xy[name] = p[:2].copy()
             else:
                 last_xy[name] = None
+        if carry is not None and k == lifted_k:
+            if holds[role].held and _bottom(w, role) - table >= carry.lift_m:
+                carry_rep = _carry(w, bus, role, table, carry, lambda: _held(w, role, seg_ids, seg_r, spec.arm.seg_len / 2))
+            n = k + 1
+            tension, current = tension[:n], current[:n]
+            break
         stop = False
         if early_stop and k > wound_k:
             if scene.judge == "pulled":
@@ -420,6 +554,9 @@ def replay(
             _bottom(w, name) - table,
             float(np.mean(gaps[name])) if gaps[name] else math.nan,
             wraps[name],
+            holds[name].longest / RATE_HZ,
+            holds[name].dropped_m,
+            holds[name].drop_sample / RATE_HZ if holds[name].dropped_m > 0 else math.nan,
         )
         for name in names
     }
@@ -430,7 +567,41 @@ def replay(
         gap0 = float(np.hypot(*(start[scene.roles[0]][:2] - places[scene.roles[1]][:2])))
     rec_cur = demo.get("tendon_current_raw", np.zeros((len(fl), 2))).astype(np.int64)
     rec_cur = np.where(rec_cur > 32767, rec_cur - 65536, rec_cur)[:n]
-    return Report(task, ok, verdict, reports, tension, current, rec_cur.astype(float), n / RATE_HZ, w.diverged(), gap, gap0)
+    return Report(
+        task,
+        ok,
+        verdict,
+        reports,
+        tension,
+        current,
+        rec_cur.astype(float),
+        n / RATE_HZ,
+        w.diverged(),
+        gap,
+        gap0,
+        carry_rep,
+        wound_hold_s(ticks),
+    )
+
+
+def wound_hold_s(ticks: np.ndarray) -> float:
+    """How long a recording kept its cables wound (s): from where the servo that winds furthest
+    reaches 95 % of the furthest it kept for a second to where it has let out a tenth of that
+    again (or the end). Kept for a second: a squeeze of a few samples (dynamic_grasp's
+    demonstrator, setting down) is not the wind."""
+    travel = np.abs(ticks - ticks[0])
+    win = max(1, int(RATE_HZ))
+    if len(travel) < win:
+        return 0.0
+    kept = np.lib.stride_tricks.sliding_window_view(travel, win, axis=0).min(axis=2)
+    j = int(np.argmax(kept.max(axis=0)))
+    top = float(kept[:, j].max())
+    if top <= 0:
+        return 0.0
+    wound = int(np.argmax(travel[:, j] >= 0.95 * top))
+    after = np.nonzero(travel[wound:, j] < 0.9 * top)[0]
+    release = wound + int(after[0]) if len(after) else len(ticks) - 1
+    return (release - wound) / RATE_HZ
 
 
 def _nlerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
@@ -468,10 +639,13 @@ def _judge(scene: Scene, w: PhysicsWorld, rep: dict[str, ObjectReport], table: f
         d = float(np.hypot(*(w.body_pos(a)[:2] - w.body_pos(b)[:2])))
         od = _cylinder(w, a)
         upright = ra.end_tilt_deg < UPRIGHT_DEG
-        lifted_ok = scene.judge == "pulled" or ra.lifted_m > LIFTED_M
+        lifted_ok = scene.judge == "pulled" or (ra.lifted_m > LIFTED_M and ra.dropped_m == 0)
         if d < od.diameter_m / 2 and upright and lifted_ok:
             return True, f"the {a} ends on the {b} ({d * 1000:.0f} mm from its centre)"
-        return False, f"the {a} ends {d * 1000:.0f} mm from the {b}" + ("" if upright else ", fallen over")
+        dropped = f", dropped from {ra.dropped_m * 1000:.0f} mm" if ra.dropped_m > 0 else ""
+        return False, f"the {a} ends {d * 1000:.0f} mm from the {b}" + ("" if upright else ", fallen over") + dropped
+    if ra.lifted_m > LIFTED_M and ra.dropped_m > 0:
+        return False, f"the {a} was lifted {ra.lifted_m * 1000:.0f} mm and dropped from {ra.dropped_m * 1000:.0f} mm"
     if ra.lifted_m > LIFTED_M:
         return True, f"the {a} was lifted {ra.lifted_m * 1000:.0f} mm"
     return False, f"the {a} never left the table"
@@ -487,9 +661,12 @@ def task_score(rep: Report) -> float:
     near the object while the cables wound, and wrapped it (the most of its circumference
     touched, up to half). Then stacking: the large cup lifted upright (30 %) and ended on the
     small one (50 %); pulling: the cylinder brought to the goal, upright (80 %); placing:
-    lifted (30 %), then brought to the goal (50 %); a grasp: lifted (50 %) and carried (30 %).
+    lifted (30 %), then brought to the goal (50 %, a third of it if not carried there); a grasp: lifted (50 %) and carried (30 %).
     A lift counts as far as it was upright (issue 34 item 5: within 20 deg, then by the
-    cosine of its tilt): a grasp the judge passes held lying or turned over is not yet one."""
+    cosine of its tilt): a grasp the judge passes held lying or turned over is not yet one.
+    And as far as it was held: an object dropped counts its lift and carry by the share of the
+    recording's hold (its cables wound, `Report.hold_s`) the arm kept it for: flung up and let
+    fall is not a grasp either."""
     if rep.diverged:
         return 1.2
     scene = SCENES[rep.task]
@@ -499,6 +676,8 @@ def task_score(rep: Report) -> float:
     reach = 0.1 * (1.0 - min(a.approach_m / 0.1, 1.0)) if math.isfinite(a.approach_m) else 0.0
     wrap = 0.1 * min(a.wrap_deg / 180.0, 1.0)
     upright = 1.0 if a.tilt_at_lift_deg < UPRIGHT_DEG else max(0.0, math.cos(math.radians(a.tilt_at_lift_deg)))
+    kept = 1.0 if a.dropped_m == 0 else (min(a.held_s / rep.hold_s, 1.0) if rep.hold_s > 0 else 0.0)
+    upright *= kept
     lift = min(a.lifted_m / 0.08, 1.0) * upright
     base = 1.0 - reach - wrap
     if scene.judge == "grasped":
@@ -507,7 +686,7 @@ def task_score(rep: Report) -> float:
     fallen = 0.5 if a.end_tilt_deg > UPRIGHT_DEG else 1.0
     if scene.judge == "pulled":
         return base - 0.8 * near * fallen
-    return base - 0.3 * lift - 0.5 * near * fallen * (1.0 if a.lifted_m > LIFTED_M else 0.3)
+    return base - 0.3 * lift - 0.5 * near * fallen * (1.0 if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3)
 
 
 def current_mismatch(rep: Report) -> float:
