@@ -55,6 +55,8 @@ class SimStep:
     contact: bool
     yaw_deg: float
     tilt_deg: float = 0.0  # the tool's axis this far from straight down (sim/scene.py: step_quat)
+    roll_deg: float = 0.0  # and turned this far about its own axis
+    through: bool = False  # the hand passes this point without stopping (sim/scene.py: step_velocities)
 
 
 @dataclass
@@ -90,6 +92,7 @@ class Task:
     sim_tolerance_m: float = 0.015
     sim_steps: list[SimStep] = field(default_factory=list)
     sim_rigid: bool = False  # new scenes move all objects together (walls), else each on its own
+    sim_arm: str = "issue15"  # the physics rig's soft arm: "issue15" or "identified" (sim/physics_rig.py RIG_ARMS)
     # the physics rig: the objects by tag id (kind, diameter_m, height_m, mass_kg, friction,
     # opening_m), and the judge of a run with the object names it takes
     sim_objects: dict[int, dict[str, Any]] = field(default_factory=dict)
@@ -193,9 +196,14 @@ class _Step(BaseModel):
     contact: bool = False
     # the tool's orientation at this step: straight down (tilt 0), or tilted tilt_deg about
     # its own x axis (at yaw 0 and tilt 90 the soft arm lies along -y, its tendons' side, the
-    # way it curls, towards +x), turned by yaw_deg about the vertical
+    # way it curls, towards +x), turned by yaw_deg about the vertical; and turned roll_deg
+    # about its own axis (the side its cables pull towards: a recording's full orientation)
     yaw_deg: float = _lim(-180.0, 180.0, 0.0)
     tilt_deg: float = _lim(0.0, 100.0, 0.0)
+    roll_deg: float = _lim(-180.0, 180.0, 0.0)
+    # the hand passes this point without stopping, as a person's does through a sweep: its
+    # velocity there from the points before and after (not on a step that holds)
+    through: bool = False
 
 
 class _SimObject(BaseModel):
@@ -207,6 +215,7 @@ class _SimObject(BaseModel):
     height_m: float = _lim(0.005, 0.5, 0.12)
     mass_kg: float = _lim(0.01, 3.0, 0.15)
     friction: float = _lim(0.05, 2.0, 0.6)
+    ballast: float = _lim(0.0, 0.95, 0.0)  # cylinders: the share of the mass in a weight at the bottom (screws)
     opening_m: float = _lim(0.03, 0.5, 0.1)  # walls only
     # an object that carries no tag (its name is not a tag's) is placed from one that does:
     # `at` that tag's name, `offset` x, y (m) and yaw (deg) in its frame
@@ -233,6 +242,10 @@ class _Sim(BaseModel):
     tolerance_m: float = _lim(0.001, 0.2, 0.015)
     steps: list[_Step] = []
     rigid: bool = False
+    # the soft arm the steps were written for: issue 15's (laid on the table), or the one
+    # identified from the platform's recordings (sim/physics.py IDENTIFIED_ARM, its servos as
+    # the platform's: current-limited at 100 raw units through the identified pulley)
+    arm: Literal["issue15", "identified"] = "issue15"
 
 
 class _TaskFile(BaseModel):
@@ -439,6 +452,7 @@ def _physical(task: Task, path: str) -> None:
 
 def _parse_sim(task: Task, s: _Sim, where: str) -> None:
     task.sim_rigid = s.rigid
+    task.sim_arm = s.arm
     names = {t.name: i for i, t in task.tags.items()}
     for k, v in s.scene.items():
         if k not in names:
@@ -487,6 +501,8 @@ def _parse_sim(task: Task, s: _Sim, where: str) -> None:
     if not s.steps:
         raise TaskError(f"{where}: give the demonstrator's [[sim.steps]]")
     for i, st in enumerate(s.steps):
+        if st.through and st.hold_s:
+            raise TaskError(f"{where}.steps[{i}]: a step the hand passes through (through = true) cannot hold (hold_s)")
         if st.at is not None and st.at not in names:
             raise TaskError(f"{where}.steps[{i}].at = {st.at!r} is not a tag name ({', '.join(names)})")
         task.sim_steps.append(
@@ -499,5 +515,7 @@ def _parse_sim(task: Task, s: _Sim, where: str) -> None:
                 st.contact,
                 st.yaw_deg,
                 st.tilt_deg,
+                st.roll_deg,
+                st.through,
             )
         )

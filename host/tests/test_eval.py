@@ -108,11 +108,15 @@ def test_a_short_version_of_every_protocol_writes_resumes_and_repeats_bit_for_bi
     assert {"diameter_m", "mass_kg"} <= set(by["payload"]) and {"noise_m", "direction_deg"} <= set(by["noise"])
     assert by["narrow"]["diameter_m"] == 0.065 and by["dynamic_grasp"]["speed"] == 1.5
     # the paper's transport takes the tool to the contacts of each scene (a figure of the
-    # transport whatever the physics did); the noise protocol's perceived object is 5 cm off
-    # where it stands, and so is the tool
+    # transport whatever the physics did; the dynamic grasp's contact is passed on the move, its
+    # figure the closest the tool came). The noise protocol's perceived object is 5 cm off where
+    # it stands: on the dynamic grasp's sweep along +y, its trial's 94 deg lies along the sweep,
+    # which passes the contact all the same (the paper: errors along the arm are tolerated), so
+    # the tool is within the 5 cm, not at them
     for p in ("stack", "pull", "dynamic_grasp", "payload", "narrow"):
         assert by[p]["contact_mm"] is not None and by[p]["contact_mm"] < 30, by[p]
-    assert by["noise"]["noise_m"] == 0.05 and 40 < by["noise"]["contact_mm"] < 60, by["noise"]
+    assert by["noise"]["noise_m"] == 0.05 and by["noise"]["direction_deg"] == pytest.approx(94.18), by["noise"]
+    assert by["noise"]["contact_mm"] is not None and by["noise"]["contact_mm"] < 60, by["noise"]
     print(ev.table(recs))
     # the replay goes to the demonstration's contacts (the objects moved)
     grasp = [t for t in trials if t.protocol == "dynamic_grasp"]

@@ -435,6 +435,10 @@ BAD_TASK_EDITS = [
     ("objects = { small_cup = {", 'objects = { saucer = { kind = "marker", at = "plate" }, small_cup = {', "plate"),
     ('objects = { small_cup = { kind = "cup",', 'objects = { small_cup = { kind = "cup", at = "large_cup",', "small_cup"),
     ('name = "stack"', "", "name"),
+    # a step the hand passes through does not stop there: it cannot hold; the arm is one the rig has
+    ("buttons = [0, 2], hold_s = 0.8 }", "buttons = [0, 2], hold_s = 0.8, through = true }", "through"),
+    ("tolerance_m = 0.015", 'tolerance_m = 0.015\narm = "rubber band"', "arm"),
+    ("hold_s = 0.8 }", "hold_s = 0.8, roll_deg = 400 }", "roll_deg"),
 ]
 
 

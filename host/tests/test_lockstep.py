@@ -123,3 +123,72 @@ def test_a_step_tilts_the_tool_and_the_demonstration_records_it():
     z = quat_to_matrix(demo.quat[i])[:, 2]
     assert np.degrees(np.arccos(-z[2])) == pytest.approx(90.0, abs=3.0) and z[1] < -0.99
     assert np.degrees(np.arccos(-quat_to_matrix(demo.quat[0])[2, 2])) < 3.0  # it starts pointing down
+
+
+def test_a_steps_roll_turns_the_tool_about_its_own_axis():
+    from types import SimpleNamespace
+
+    from hybridctl.geometry import quat_to_matrix
+    from hybridctl.sim.scene import step_quat
+
+    base = quat_to_matrix(step_quat(SimpleNamespace(yaw_deg=20.0, tilt_deg=35.0)))
+    rolled = quat_to_matrix(step_quat(SimpleNamespace(yaw_deg=20.0, tilt_deg=35.0, roll_deg=90.0)))
+    assert np.allclose(rolled[:, 2], base[:, 2], atol=1e-12)  # the axis stays
+    assert np.allclose(rolled[:, 0], base[:, 1], atol=1e-12)  # its x turns a quarter towards its y
+
+
+def test_a_step_passed_through_keeps_the_hands_velocity_and_a_stopping_one_is_the_minimum_jerk_move():
+    from hybridctl.loop import smoothstep
+    from hybridctl.sim.scene import hand_path, step_duration, step_target, step_velocities
+
+    task = load("dynamic_grasp")
+    scene = demo_scene(task)
+    start = np.array([0.4, -0.2, 0.5])
+    vel = step_velocities(task, scene, start)
+    steps = task.sim_steps
+    assert [bool(np.any(v)) for v in vel] == [st.through for st in steps]
+    assert not steps[0].through and not steps[-1].through and all(st.through for st in steps[1:-1])
+    pts = [start] + [step_target(task, scene, st) for st in steps]
+    durs = [step_duration(pts[i], pts[i + 1], st.speed) for i, st in enumerate(steps)]
+    # through each point the velocity is continuous: the end of one move and the start of the next
+    h = 1e-6
+    for i in range(1, len(steps) - 1):
+        v_in = (
+            hand_path(pts[i], pts[i + 1], vel[i - 1], vel[i], durs[i], 1.0)
+            - hand_path(pts[i], pts[i + 1], vel[i - 1], vel[i], durs[i], 1.0 - h)
+        ) / (h * durs[i])
+        v_out = (hand_path(pts[i + 1], pts[i + 2], vel[i], vel[i + 1], durs[i + 1], h) - pts[i + 1]) / (h * durs[i + 1])
+        assert np.allclose(v_in, vel[i], atol=1e-3) and np.allclose(v_out, vel[i], atol=1e-3)
+    # with no velocity at either end it is the minimum-jerk move the steps always made
+    p0, p1, z = np.zeros(3), np.array([0.1, -0.2, 0.3]), np.zeros(3)
+    for s in (0.0, 0.3, 0.5, 0.8, 1.0):
+        assert np.allclose(hand_path(p0, p1, z, z, 2.0, s), p1 * smoothstep(s))
+
+
+def test_the_dynamic_grasp_taught_as_the_platform_did_it_lifts_its_cylinder_on_the_identified_arm():
+    """issue 34 item 4: the dynamic grasp's [[sim.steps]] are the platform's own recording
+    (tools/steps_from_recording.py), on the arm identified from the recordings and servos as
+    the platform ran them; taught in lockstep, the sweep wraps the 7 cm, 150 g cylinder on the
+    move and the demonstration ends with it held in the air (the rig's judge)."""
+    from hybridctl.sim.lockstep import Lockstep, teach
+
+    task = load("dynamic_grasp")
+    assert task.sim_arm == "identified"
+    seen: dict = {}
+    real = Lockstep.set_mode
+
+    def spy(self, mode):
+        seen["ls"] = self
+        return real(self, mode)
+
+    Lockstep.set_mode = spy  # type: ignore[method-assign]
+    try:
+        demo = teach(task, demo_scene(task))
+    finally:
+        Lockstep.set_mode = real  # type: ignore[method-assign]
+    ls = seen["ls"]
+    assert ls.get_param("output") == 1 and ls.get_param("out_limit") == 100  # current, the authors' limit
+    o = ls.outcome()
+    assert o.ok, o.reason
+    assert ls.world.body_pos("object")[2] > 0.3, o.reason  # held high, not just off the table
+    assert demo.tendon.min(axis=0).min() >= 0 and (demo.tendon.max(axis=0) > 0.03).all()  # both cables wound

@@ -46,10 +46,12 @@ def test_a_new_scene_with_the_tendons_pulled_keeps_the_arm_as_its_cables_hold_it
     """A scene set while the tendons are pulled (a taught grasp ends closed, and the next run's
     scene follows): the arm keeps the curl its cables hold it in; it is not put straight
     against cables 40 mm short, whose tension (tens to thousands of newtons) back-drove the
-    servos into overheating and made the solver diverge (CI, issue 13)."""
+    servos into overheating and made the solver diverge (CI, issue 13). On issue 15's arm (the
+    stacking task's), whose free curl at 40 mm takes under 10 N."""
     from hybridctl.sim.scene import random_scene
 
-    task = load("dynamic_grasp")
+    task = load("stack")
+    assert task.sim_arm == "issue15"
     with PhysicsRig(task, demo_scene(task)) as rig:
         rig.board.set_mode("RUN")
 

@@ -12,7 +12,7 @@ import numpy as np
 from ..geometry import DOWN, slerp2
 from ..loop import helper_priority, smoothstep
 from ..task import Task
-from .scene import Scene, step_quat, step_target
+from .scene import Scene, hand_path, step_duration, step_quat, step_target, step_velocities
 
 
 @dataclass
@@ -56,6 +56,8 @@ class VirtualDemonstrator:
         q0: np.ndarray = DOWN,
         q1: np.ndarray = DOWN,
         t0: float | None = None,
+        v0: np.ndarray | None = None,
+        v1: np.ndarray | None = None,
     ) -> float:
         """Move the hand from p0 to p1 (and turn it from q0 to q1) on a minimum-jerk
         profile starting at t0 (perf-counter s; None: now); returns the end time.
@@ -67,8 +69,11 @@ class VirtualDemonstrator:
         times before this move began, and there it follows the move that was under way
         (once it answered p0 there, the end of that move, and the arm was pulled the
         rest of it at once)."""
-        dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
+        dur = step_duration(p0, p1, speed)
         start = time.perf_counter() if t0 is None else t0
+        zero = np.zeros(3)
+        va = zero if v0 is None else v0
+        vb = zero if v1 is None else v1
         before = self.robot.hand_path
 
         turning = not np.array_equal(q0, q1)  # decided once, not in every control cycle
@@ -76,8 +81,8 @@ class VirtualDemonstrator:
         def path(t: float) -> tuple[np.ndarray, np.ndarray]:
             if t < start and before is not None:
                 return before(t)
-            u = smoothstep((t - start) / dur)
-            return p0 + (p1 - p0) * u, (slerp2(q0, q1, u) if turning else q1)
+            s = (t - start) / dur
+            return hand_path(p0, p1, va, vb, dur, s), (slerp2(q0, q1, smoothstep(s)) if turning else q1)
 
         self.robot.hand_path = path
         _sleep_until(start + dur)
@@ -89,6 +94,9 @@ class VirtualDemonstrator:
             held: list[int] = []
             p = self.robot.grip()  # the hand takes the arm where it is (pointing down)
             q = DOWN
+            vel = step_velocities(self.task, self.scene, p)
+            v = np.zeros(3)
+            t_next: float | None = None
             for i, st in enumerate(self.task.sim_steps):
                 goal, q_goal = self.target(st)
                 for b in held:
@@ -98,12 +106,16 @@ class VirtualDemonstrator:
                     if b not in held:
                         self.press(b)
                 held = list(st.buttons)
-                t_end = self._move(p, goal, st.speed, q, q_goal)
-                p, q = goal, q_goal
+                # a step passed through starts where the last one ended, on its clock: no wait
+                t_end = self._move(p, goal, st.speed, q, q_goal, t0=t_next, v0=v, v1=vel[i])
+                p, q, v = goal, q_goal, vel[i]
+                t_next = t_end if np.any(v) else None
                 if st.contact:
-                    # the arm lags the hand by ~30 ms: it is there 50 ms after the hand
+                    # the arm lags the hand by ~30 ms: it is there 50 ms after the hand (a hand
+                    # passing through does not wait for it)
                     self.log.contacts.append(((t_end + 0.05) * 1e6, i, goal.copy()))
-                    _sleep_until(t_end + 0.05)
+                    if t_next is None:
+                        _sleep_until(t_end + 0.05)
                 if st.hold_s:
                     time.sleep(st.hold_s)
                     for b in held:

@@ -55,10 +55,18 @@ from ..transport.core import Demo, Keypoint, Result
 from . import outcomes as judges
 from .arm import HOME
 from .camera import SyntheticCamera
-from .coupling import PhysicsBus
-from .physics import PhysicsWorld, quat_matrix
-from .physics_rig import WATCH_EVERY_S, LiveScene, scene_entities, world_spec
-from .scene import EE_T_CAM, Scene, step_quat, step_target
+from .physics import quat_matrix
+from .physics_rig import WATCH_EVERY_S, LiveScene, board_params, physics_bus, physics_world, scene_entities
+from .scene import (
+    EE_T_CAM,
+    Scene,
+    contact_window_s,
+    hand_path,
+    step_duration,
+    step_quat,
+    step_target,
+    step_velocities,
+)
 
 BATCH_US = 2000  # physics time per pass: the firmware's period
 HEARTBEAT_S = 0.1  # the host's keepalive when it has nothing else to send (board.py)
@@ -81,13 +89,19 @@ class LockstepError(RuntimeError):
     pass
 
 
-def min_jerk(p0: np.ndarray, p1: np.ndarray, t0: float, speed: float) -> tuple[Callable[[float], np.ndarray], float]:
+def min_jerk(
+    p0: np.ndarray, p1: np.ndarray, t0: float, speed: float, v0: np.ndarray | None = None, v1: np.ndarray | None = None
+) -> tuple[Callable[[float], np.ndarray], float]:
     """A hand's move from p0 to p1 on a minimum-jerk profile at a mean speed: (path, end
-    time). The demonstrator's (sim/demonstrator.py) and the robot's approach."""
-    dur = max(float(np.linalg.norm(p1 - p0)) / speed * 1.875, 0.1)
+    time). The demonstrator's (sim/demonstrator.py) and the robot's approach. With v0, v1 the
+    hand's velocity at its ends (a step passed through: sim/scene.py step_velocities)."""
+    dur = step_duration(p0, p1, speed)
+    zero = np.zeros(3)
+    va = zero if v0 is None else v0
+    vb = zero if v1 is None else v1
 
     def path(t: float) -> np.ndarray:
-        return p0 + (p1 - p0) * smoothstep((t - t0) / dur)
+        return hand_path(p0, p1, va, vb, dur, (t - t0) / dur)
 
     return path, t0 + dur
 
@@ -125,14 +139,15 @@ class Lockstep:
         self, task: Task, scene: Scene, seed: int = 0, rigid_tool: bool = False, params: dict[str, int] | None = None
     ) -> None:
         self.task = task
-        self.params = dict(params or {})  # the board's parameters set at connect (PARAM_SET), by name
+        # the board's parameters set at connect (PARAM_SET), by name: the task's arm's, then these
+        self.params = {**board_params(task), **(params or {})}
         self.scene = scene
         self.tcp = np.asarray(task.tcp_m, dtype=float)
-        self.world = PhysicsWorld(world_spec(task, scene))
+        self.world = physics_world(task, scene)
         if rigid_tool:
             # the ablation: a rigid tool of the soft arm's length (its hinges locked hard)
             self.world.lock_arm(stiffness_nm_rad=2000.0)
-        self.bus = PhysicsBus(self.world)
+        self.bus = physics_bus(self.world, task)
         # the firmware itself, booted on the simulated HAL with a stepped clock
         self.link = simhal.SimLink()
         self.emulated = EmulatedBoard(
@@ -355,6 +370,9 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
         pos, quat = ls.tcp_pose()
         tr.add(t - t0, pos, quat, ls.state)
 
+    vel = step_velocities(task, scene, np.asarray(p))
+    v = np.zeros(3)
+    t_next = ls.t
     for i_step, st in enumerate(task.sim_steps):
         goal = step_target(task, scene, st)
         for b in held:
@@ -364,9 +382,12 @@ def teach(task: Task, scene: Scene, seed: int = 0) -> Demo:
             ls.hal.buttons[b].press()
         held = list(st.buttons)
         q_goal = step_quat(st)
-        path, t_end = min_jerk(np.asarray(p), goal, ls.t, st.speed)
+        # a step passed through starts where the last one ended, on its clock
+        path, t_end = min_jerk(np.asarray(p), goal, t_next if np.any(v) else ls.t, st.speed, v, vel[i_step])
         ls.follow_turning(path, q, q_goal, t_end)
-        ls.advance(t_end - ls.t + (0.05 if st.contact else 0.0), record, task.rate_hz)
+        v, t_next = vel[i_step], t_end
+        wait = 0.05 if st.contact and not np.any(v) else 0.0  # a hand passing through does not wait
+        ls.advance(t_end - ls.t + wait, record, task.rate_hz)
         if st.contact:
             contacts.append([t_end - t0, float(i_step)])
         p, q = goal, q_goal
@@ -396,15 +417,23 @@ def contact_error_m(task: Task, demo: Demo, scene: Scene, trace: Trace, speed: f
     """How far the executed tool point was from where the demonstrator's contact steps put it
     in this scene, at the plan times of the demonstration's contacts (the largest of them;
     NaN where the run ended before a contact): the transport's accuracy where it matters,
-    whatever the physics made of it."""
+    whatever the physics made of it. A contact the hand passed through: the closest the tool
+    came within its window (sim/scene.py contact_window_s)."""
     if not trace.t:
         return math.nan
     errs = []
+    tt, pos = np.asarray(trace.t), np.asarray(trace.pos)
     for t_demo, i in demo.meta.get("contacts", []):
         p = trace.pos_at(t_demo / speed)
         if p is None:
             return math.nan
-        errs.append(float(np.linalg.norm(p - step_target(task, scene, task.sim_steps[int(i)]))))
+        goal = step_target(task, scene, task.sim_steps[int(i)])
+        w = contact_window_s(task, scene, int(i)) / speed
+        near = np.abs(tt - t_demo / speed) <= w if w > 0 else None
+        if near is not None and near.any():
+            errs.append(float(np.min(np.linalg.norm(pos[near] - goal, axis=1))))
+        else:
+            errs.append(float(np.linalg.norm(p - goal)))
     return max(errs) if errs else math.nan
 
 

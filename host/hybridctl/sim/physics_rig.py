@@ -33,6 +33,7 @@ from ..geometry import quat_to_matrix
 from ..robot.base import Pose
 from ..task import Task
 from . import outcomes as judges
+from . import replay as seed
 from .arm import HOME, SimPanda
 from .coupling import PhysicsBus
 from .physics import CupSpec, CylinderSpec, MarkerSpec, PhysicsWorld, WallsSpec, WorldSpec
@@ -65,6 +66,38 @@ def object_places(task: Task, scene: Scene) -> dict[str, tuple[float, float, flo
     return out
 
 
+# The soft arm a task's [sim] steps were written for ([sim] arm): issue 15's, laid on the
+# table, on the board's defaults (MX-28s in PWM, a 10 mm pulley); or the one identified from
+# the platform's recordings (sim/physics.py IDENTIFIED_ARM, sim/replay.py IDENTIFIED), on
+# servos as the platform ran them: MX-64s whose output is current, limited to the authors'
+# 100 raw units, through the identified pulley
+RIG_ARMS = {"issue15": seed.ISSUE15, "identified": seed.IDENTIFIED}
+
+
+def rig_params(task: Task) -> seed.Params:
+    return RIG_ARMS[task.sim_arm]
+
+
+def board_params(task: Task) -> dict[str, int]:
+    """The board's parameters the task's arm needs (set at connect), by name."""
+    if task.sim_arm == "issue15":
+        return {}
+    p = rig_params(task)
+    return {"output": 1, "out_limit": seed.CURRENT_LIMIT, "pulley_radius_um": round(p.pulley_radius_m * 1e6)}
+
+
+def physics_world(task: Task, scene: Scene) -> PhysicsWorld:
+    w = PhysicsWorld(world_spec(task, scene))
+    seed.apply_params(w, rig_params(task))
+    return w
+
+
+def physics_bus(world: PhysicsWorld, task: Task) -> PhysicsBus:
+    if task.sim_arm == "issue15":
+        return PhysicsBus(world)
+    return PhysicsBus(world, model=seed.MX64, radius_m=rig_params(task).pulley_radius_m)
+
+
 def world_spec(task: Task, scene: Scene) -> WorldSpec:
     """The task's [sim.objects] as physics objects at the scene's places, named by their tags
     (or their own names, for those placed from a tag)."""
@@ -80,14 +113,18 @@ def world_spec(task: Task, scene: Scene) -> WorldSpec:
         x, y, yaw = places[name]
         kind = o["kind"]
         if kind == "cylinder":
-            objs.append(CylinderSpec(name, x, y, o["diameter_m"], o["height_m"], o["mass_kg"], o["friction"]))
+            objs.append(
+                CylinderSpec(
+                    name, x, y, o["diameter_m"], o["height_m"], o["mass_kg"], o["friction"], ballast=o.get("ballast", 0.0)
+                )
+            )
         elif kind == "cup":
             objs.append(CupSpec(name, x, y, o["diameter_m"], o["height_m"], mass_kg=o["mass_kg"], friction=o["friction"]))
         elif kind == "marker":
             objs.append(MarkerSpec(name, x, y, o["diameter_m"]))
         else:
             objs.append(WallsSpec(name, x, y, yaw, o["opening_m"], height_m=o["height_m"]))
-    return WorldSpec(objects=objs, k_trans=task.stiffness_trans, k_rot=task.stiffness_rot)
+    return WorldSpec(arm=rig_params(task).arm, objects=objs, k_trans=task.stiffness_trans, k_rot=task.stiffness_rot)
 
 
 class PhysicsPanda(SimPanda):
@@ -142,14 +179,16 @@ class PhysicsRig(SimRig):
     robot: PhysicsPanda
 
     def __init__(self, task: Task, scene: Scene, seed: int = 0) -> None:
-        self.world = PhysicsWorld(world_spec(task, scene))
-        self.bus = PhysicsBus(self.world)
+        self.world = physics_world(task, scene)
+        self.bus = physics_bus(self.world, task)
         self.seen = LiveScene(scene)
         self.names = {tid: task.tags[tid].name for tid in task.sim_objects}
         self.watch = judges.Watch()
         self._t_watch = -1.0
         self._since = (0, 0)  # the bus's (steps, skipped) when the scene was set
         super().__init__(task, scene, runtime="cpython", seed=seed)
+        for name, value in board_params(task).items():  # the task's arm's servos
+            self.board.set_param(name, value)
         self.world.place(*self._home_flange())
         self.bus.drive = self.robot.commanded_flange
         self.bus.observe = self._observe

@@ -140,7 +140,7 @@ IDENTIFIED = Params(
         "stack_two.large_kg": 0.0452012,
     },
 )
-# issue 15's arm, the physics rig's until the tasks grasp as the recordings do
+# issue 15's arm, the physics rig's for the tasks whose steps lay it on the table ([sim] arm)
 ISSUE15 = Params()
 ARMS = {"identified": IDENTIFIED, "issue15": ISSUE15}
 
@@ -436,11 +436,7 @@ def replay(
         demo, kp = transported(seed_dir, task, target, demo, kp)
     spec, table = world_of(scene, kp, params)
     w = PhysicsWorld(spec)
-    if params.channel_mu > 0:
-        w.set_channel_mu(params.channel_mu)
-    if params.rubber_friction != 1.0:
-        for i in range(spec.arm.segments):
-            w.model.geom_friction[w.model.geom(f"g{i}").id, 0] = params.rubber_friction
+    apply_params(w, params)
     fl, q = _flange(demo["position_m"], demo["orientation_wxyz"])
     n = len(fl) if max_s is None else min(len(fl), int(max_s * RATE_HZ) + 1)
     w.place(fl[0], q[0])
@@ -602,6 +598,16 @@ def wound_hold_s(ticks: np.ndarray) -> float:
     after = np.nonzero(travel[wound:, j] < 0.9 * top)[0]
     release = wound + int(after[0]) if len(after) else len(ticks) - 1
     return (release - wound) / RATE_HZ
+
+
+def apply_params(w: PhysicsWorld, params: Params) -> None:
+    """What a world built on `params.arm` takes beyond its spec: the cables' friction in their
+    channels and the rubber's friction on the objects."""
+    if params.channel_mu > 0:
+        w.set_channel_mu(params.channel_mu)
+    if params.rubber_friction != 1.0:
+        for i in range(w.spec.arm.segments):
+            w.model.geom_friction[w.model.geom(f"g{i}").id, 0] = params.rubber_friction
 
 
 def _nlerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:

@@ -147,15 +147,66 @@ def step_target(task: Task, scene: Scene, step) -> np.ndarray:
     return np.array([x, y, TABLE_Z]) + off
 
 
+STEP_DURATION = 1.875  # a step's move takes its distance / speed x this (at least MIN_STEP_S)
+MIN_STEP_S = 0.1
+
+
+def step_duration(p0: np.ndarray, p1: np.ndarray, speed: float) -> float:
+    return max(float(np.linalg.norm(p1 - p0)) / speed * STEP_DURATION, MIN_STEP_S)
+
+
+def step_velocities(task: Task, scene: Scene, start: np.ndarray) -> list[np.ndarray]:
+    """The hand's velocity at the end of each demonstrator step: zero where it stops, and at a
+    step it passes through (`through`) the Catmull-Rom velocity of the points before and after,
+    over the two moves' durations (a person's hand through a sweep). With the quintic moves of
+    `hand_path` this keeps a stopping step's move the minimum-jerk one it always was."""
+    pts = [np.asarray(start, dtype=float)] + [step_target(task, scene, st) for st in task.sim_steps]
+    steps = task.sim_steps
+    durs = [step_duration(pts[i], pts[i + 1], st.speed) for i, st in enumerate(steps)]
+    out = []
+    for i, st in enumerate(steps):
+        if getattr(st, "through", False) and i + 1 < len(steps):
+            out.append((pts[i + 2] - pts[i]) / (durs[i] + durs[i + 1]))
+        else:
+            out.append(np.zeros(3))
+    return out
+
+
+def contact_window_s(task: Task, scene: Scene, i: int) -> float:
+    """How long before and after its time a contact is looked for (demonstration seconds): 0 for
+    a step the hand stops at; for one it passes through, the time of its move there. The
+    executed tool, lagging the plan under the impedance, passes the contact's point later
+    than its time, so the contact's error there is its closest approach within the window."""
+    st = task.sim_steps[i]
+    if not getattr(st, "through", False) or i == 0:
+        return 0.0
+    return step_duration(step_target(task, scene, task.sim_steps[i - 1]), step_target(task, scene, st), st.speed)
+
+
+def hand_path(p0: np.ndarray, p1: np.ndarray, v0: np.ndarray, v1: np.ndarray, dur: float, s: float) -> np.ndarray:
+    """A point of a move at s (0..1 of its duration): the quintic from p0 at velocity v0 to p1
+    at v1, at rest in acceleration at both ends (v0 = v1 = 0: the minimum-jerk move)."""
+    s = min(max(s, 0.0), 1.0)
+    s3, s4, s5 = s**3, s**4, s**5
+    h1 = s - 6 * s3 + 8 * s4 - 3 * s5
+    h4 = -4 * s3 + 7 * s4 - 3 * s5
+    h5 = 10 * s3 - 15 * s4 + 6 * s5
+    return p0 + (p1 - p0) * h5 + dur * (v0 * h1 + v1 * h4)
+
+
 def step_quat(step) -> np.ndarray:
     """The tool's orientation (x, y, z, w) at a demonstrator step: straight down turned by
     the step's yaw about the vertical and tilted by its tilt about the tool's own x axis
     (the soft arm's tendons' side stays level: tilted 90 deg at yaw 0 the arm lies along
-    -y and curls towards +x)."""
+    -y and curls towards +x), then turned by its roll about the tool's own axis."""
     h, t = np.radians(step.yaw_deg) / 2, np.radians(-step.tilt_deg) / 2
     yaw = np.array([0.0, 0.0, np.sin(h), np.cos(h)])
     tilt = np.array([np.sin(t), 0.0, 0.0, np.cos(t)])
-    return quat_mul(quat_mul(yaw, tilt), DOWN)
+    q = quat_mul(quat_mul(yaw, tilt), DOWN)
+    r = np.radians(getattr(step, "roll_deg", 0.0)) / 2
+    if r == 0.0:
+        return q
+    return quat_mul(q, np.array([0.0, 0.0, np.sin(r), np.cos(r)]))
 
 
 def demo_scene(task: Task) -> Scene:
