@@ -11,15 +11,17 @@ object's tag, z over the table it stands on) and its full orientation as yaw, ti
 speed that takes the demonstrator's minimum-jerk move there in the sample's time (a step that
 barely moves waits out the rest as hold), passed through without stopping but the first and
 the last (and a hold), the first that winds its cables a contact (the paper: the arm meets
-the object, then wraps it), and the buttons that wind both cables where the
-recording's servos wind (its ticks grow by more than 50 between samples) or let them out
-where they unwind. Reads ../shared/data/seed_experiments beside the clone; says so and exits
+the object, then wraps it), and the buttons that wind both cables from where the recording's
+servos wind (its ticks grow by more than 50 between samples) for as long as the board's
+button rate (`--ramp-mm-s`) takes to wind as much cable through the identified pulley, or
+let them out where they unwind. Reads ../shared/data/seed_experiments beside the clone; says so and exits
 if absent.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from types import SimpleNamespace
@@ -29,6 +31,9 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "host"))
 
+sys.path.insert(0, ROOT)
+
+from firmware import params  # noqa: E402
 from hybridctl.sim import replay as R  # noqa: E402
 from hybridctl.sim.scene import step_quat  # noqa: E402
 
@@ -36,6 +41,7 @@ SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
 DURATION = 1.875  # the demonstrator's move takes distance / speed x this (sim/demonstrator.py)
 MIN_SPEED = 0.01  # the steps' bounds (task.py)
 MAX_SPEED = 1.0
+RAMP_UM_S = next(row[4] for row in params.TABLE if row[0] == "ramp_um_s")  # the board's default button rate
 
 
 def fit_angles(q_xyzw: np.ndarray) -> tuple[float, float, float, float]:
@@ -65,6 +71,12 @@ def main() -> int:
     ap.add_argument("--to", dest="t1", type=float, default=8.5, help="the last sample (s)")
     ap.add_argument("--every", type=float, default=0.5, help="seconds between samples")
     ap.add_argument("--at", default="object", help="the tag name the steps are relative to, in the task file")
+    ap.add_argument(
+        "--ramp-mm-s",
+        type=float,
+        default=RAMP_UM_S / 1000.0,
+        help="the board's button rate (firmware/params.py ramp_um_s; the recordings other than dynamic_grasp wind at 19 mm/s)",
+    )
     a = ap.parse_args()
     if not os.path.isdir(SEED):
         print(f"no seed recordings at {SEED}: put ../shared beside the clone")
@@ -88,6 +100,8 @@ def main() -> int:
     prev = None
     worst = 0.0
     wound = False
+    wind_s = 0.0  # button time still owed to the recording's wind
+    ramp = a.ramp_mm_s / 1000.0
     for i, k in enumerate(ks):
         through = 0 < i < len(ks) - 1
         off = pos[k] - origin
@@ -110,10 +124,14 @@ def main() -> int:
                 fields.append(f"speed = {min(speed, MAX_SPEED):.3f}")
             grow = ticks[k] - ticks[prev]
             if grow > 50:
-                fields.append("buttons = [0, 2]")
+                # the cable the recording wound over this step, at the board's button rate
+                wind_s += grow / R.TICKS_PER_REV * 2 * math.pi * R.IDENTIFIED.pulley_radius_m / ramp
                 if not wound:  # the first step that winds: where the arm meets the object
                     fields.append("contact = true")
                     wound = True
+            if wind_s > 0.25 * dt:  # held on until the recording's cable is in (to within a quarter step)
+                fields.append("buttons = [0, 2]")
+                wind_s -= dt
             elif grow < -50:
                 fields.append("buttons = [1, 3]")
         fields += [f"yaw_deg = {yaw:.1f}", f"tilt_deg = {tilt:.1f}", f"roll_deg = {roll:.1f}"]
