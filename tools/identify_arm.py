@@ -33,6 +33,8 @@ import os
 import sys
 import time
 
+import numpy as np
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "host"))
 sys.path.insert(0, ROOT)
@@ -461,20 +463,55 @@ def _evaluate_trial(args: tuple[dict, list[str], float | None]) -> tuple[float, 
     return value, detail, time.time() - t0
 
 
+ROBUST_JITTER = 0.02  # a neighbour's move, as a share of each range: the margins' first step (MARGIN_STEPS)
+
+
+def neighbours(values: dict, k: int, seed: int, number: int) -> list[dict]:
+    """`values` and k - 1 neighbours of it: every continuous parameter moved by up to
+    ROBUST_JITTER of its range either way (uniform, inside its bounds), the discrete ones kept;
+    drawn from (seed, trial number), so the same study draws the same neighbours."""
+    out = [dict(values)]
+    for j in range(1, k):
+        rng = np.random.default_rng([seed, number, j])
+        v = dict(values)
+        for name, lo, hi, kind, _src in PARAMETERS:
+            if kind == "float" and name in v:
+                v[name] = min(max(v[name] + rng.uniform(-ROBUST_JITTER, ROBUST_JITTER) * (hi - lo), lo), hi)
+        out.append(v)
+    return out
+
+
 def run_study(
-    study, n: int, workers: int, tasks: list[str], max_s: float | None = None, quiet: bool = False, held: dict | None = None
+    study,
+    n: int,
+    workers: int,
+    tasks: list[str],
+    max_s: float | None = None,
+    quiet: bool = False,
+    held: dict | None = None,
+    robust: int = 1,
+    seed: int = 0,
 ) -> None:
     """n trials in batches of `workers`, asked and told in order: the same seed gives the same
     trials whatever the machine's speed (Optuna's parallel optimize does not); `held`: the
-    parameters not searched, at their values."""
+    parameters not searched, at their values. With `robust` k > 1 a trial's objective is the
+    mean over its values and k - 1 neighbours (`neighbours`): a value that holds only on a
+    knife's edge scores as its neighbourhood does."""
 
     done = 0
     pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
         while done < n:
             batch = [study.ask() for _ in range(min(workers, n - done))]
-            jobs = [(suggest(t, held), tasks, max_s) for t in batch]
-            results = pool.map(_evaluate_trial, jobs) if pool is not None else [_evaluate_trial(j) for j in jobs]
+            jobs = [(v, tasks, max_s) for t in batch for v in neighbours(suggest(t, held), robust, seed, t.number)]
+            flat = pool.map(_evaluate_trial, jobs) if pool is not None else [_evaluate_trial(j) for j in jobs]
+            results = []
+            for i in range(len(batch)):
+                part = flat[i * robust : (i + 1) * robust]
+                detail = dict(part[0][1])
+                if robust > 1:
+                    detail["neighbours"] = [round(r[0], 4) for r in part[1:]]
+                results.append((float(np.mean([r[0] for r in part])), detail, sum(r[2] for r in part)))
             for trial, (value, detail, secs) in zip(batch, results):
                 trial.set_user_attr("detail", detail)
                 trial.set_user_attr("seconds", round(secs, 1))
@@ -552,6 +589,13 @@ def main() -> int:
     ap.add_argument("--startup", type=int, default=40, help="random trials before TPE models the objective")
     ap.add_argument("--no-sensitivity", action="store_true")
     ap.add_argument(
+        "--robust",
+        type=int,
+        default=1,
+        help="score each trial as the mean over its values and this many less one neighbours (each continuous "
+        "parameter moved up to 2 %% of its range, seeded): a knife's edge scores as its neighbourhood",
+    )
+    ap.add_argument(
         "--free",
         default="",
         help="search only these parameters (comma-separated names of PARAMETERS), from the --base study's best, "
@@ -590,6 +634,8 @@ def main() -> int:
     name = f"arm-{'-'.join(cal)}-seed{a.seed}" + (f"-free-{'-'.join(free)}" if free else "")
     if free and a.base != "first":
         name += f"-from-{a.base}"
+    if a.robust > 1:
+        name += f"-robust{a.robust}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name=name,
@@ -605,7 +651,7 @@ def main() -> int:
     left = a.trials - len([t for t in study.trials if t.state.is_finished()])
     t0 = time.time()
     if left > 0:
-        run_study(study, left, a.workers, cal, held=held)
+        run_study(study, left, a.workers, cal, held=held, robust=a.robust, seed=a.seed)
     study = optuna.load_study(study_name=name, storage=storage)
     best = study.best_trial
     best_values = {**held, **best.params}
@@ -633,6 +679,7 @@ def main() -> int:
         "trials": len(study.trials),
         "seconds_this_run": round(time.time() - t0),
         "objective": best.value,
+        "robust": a.robust,
         "best": best_values,
         "free": free or names,
         "calibration": best.user_attrs.get("detail", {}),

@@ -85,3 +85,30 @@ def test_a_second_study_searches_only_what_it_frees(seed_dir):
     for t in study.trials:
         assert set(t.params) == set(free)
         assert t.user_attrs["detail"]["push_red"]["summary"]
+
+
+def test_a_neighbourhood_is_drawn_from_the_seed_within_the_margins_first_step():
+    # --robust: a trial scores as the mean over its values and neighbours moved by up to the
+    # margins' first step (2 % of each range), the discrete parameters kept; the same study
+    # draws the same neighbours
+    tool = _tool()
+    v = tool.NINTH_STUDY
+    a, b, c = tool.neighbours(v, 3, 0, 7), tool.neighbours(v, 3, 0, 7), tool.neighbours(v, 3, 0, 8)
+    assert a == b and a[0] == v and a[1] != a[2] and c[1] != a[1]
+    assert tool.ROBUST_JITTER == tool.MARGIN_STEPS[0]
+    for n in a[1:]:
+        for name, lo, hi, kind, _src in tool.PARAMETERS:
+            if kind == "float":
+                assert lo <= n[name] <= hi and abs(n[name] - v[name]) <= tool.ROBUST_JITTER * (hi - lo) + 1e-12, name
+            else:
+                assert n[name] == v[name], name
+
+
+def test_a_robust_trial_scores_the_mean_of_its_neighbourhood(seed_dir):
+    optuna, tool = _study_tool(seed_dir)
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=3, n_startup_trials=2))
+    tool.run_study(study, 1, 1, ["push_red"], max_s=1.0, quiet=True, robust=2, seed=3)
+    t = study.trials[0]
+    detail = t.user_attrs["detail"]
+    (near,) = detail["neighbours"]
+    assert t.value == pytest.approx((detail["push_red"]["score"] + near) / 2, abs=1e-4)
