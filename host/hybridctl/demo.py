@@ -29,7 +29,7 @@ from .run import RunRefused, run
 from .session import SessionError
 from .sim.physics_rig import PhysicsRig
 from .sim.rig import SimRig
-from .sim.scene import contact_window_s, demo_scene, random_scene, step_target
+from .sim.scene import demo_scene, passed_closest, random_scene, step_target
 from .task import Task
 from .teach import teach
 from .transport.plot import plot_transport
@@ -59,12 +59,8 @@ def contact_errors(task: Task, teach_res, rows_actual: np.ndarray, t_exec: np.nd
         k = int(np.searchsorted(t_exec, t_demo / speed))
         k = min(max(k, 0), len(rows_actual) - 1)
         ideal = step_target(task, scene, st)
-        w = contact_window_s(task, scene, step_i) / speed  # passed through: its closest approach
-        near = np.abs(np.asarray(t_exec) - t_demo / speed) <= w
-        if w > 0 and near.any():
-            out.append(float(np.min(np.linalg.norm(np.asarray(rows_actual)[near] - ideal, axis=1)) * 1000))
-            continue
-        out.append(float(np.linalg.norm(rows_actual[k] - ideal) * 1000))
+        passed = passed_closest(task, scene, step_i, t_demo / speed, t_exec, rows_actual, speed)
+        out.append((passed if passed is not None else float(np.linalg.norm(rows_actual[k] - ideal))) * 1000)
     return out
 
 

@@ -60,8 +60,8 @@ from .physics_rig import WATCH_EVERY_S, LiveScene, board_params, physics_bus, ph
 from .scene import (
     EE_T_CAM,
     Scene,
-    contact_window_s,
     hand_path,
+    passed_closest,
     step_duration,
     step_quat,
     step_target,
@@ -422,18 +422,13 @@ def contact_error_m(task: Task, demo: Demo, scene: Scene, trace: Trace, speed: f
     if not trace.t:
         return math.nan
     errs = []
-    tt, pos = np.asarray(trace.t), np.asarray(trace.pos)
     for t_demo, i in demo.meta.get("contacts", []):
         p = trace.pos_at(t_demo / speed)
         if p is None:
             return math.nan
+        passed = passed_closest(task, scene, int(i), t_demo / speed, trace.t, trace.pos, speed)
         goal = step_target(task, scene, task.sim_steps[int(i)])
-        w = contact_window_s(task, scene, int(i)) / speed
-        near = np.abs(tt - t_demo / speed) <= w if w > 0 else None
-        if near is not None and near.any():
-            errs.append(float(np.min(np.linalg.norm(pos[near] - goal, axis=1))))
-        else:
-            errs.append(float(np.linalg.norm(p - goal)))
+        errs.append(passed if passed is not None else float(np.linalg.norm(p - goal)))
     return max(errs) if errs else math.nan
 
 

@@ -183,6 +183,20 @@ def contact_window_s(task: Task, scene: Scene, i: int) -> float:
     return step_duration(step_target(task, scene, task.sim_steps[i - 1]), step_target(task, scene, st), st.speed)
 
 
+def passed_closest(task: Task, scene: Scene, i: int, tau: float, times, positions, speed: float) -> float | None:
+    """For a contact step the hand passed through: the executed tool's closest approach (m) to
+    where the step puts it, over the samples within its window of plan time tau (times in plan
+    seconds, positions beside them); None for a step the hand stops at, or no sample there."""
+    w = contact_window_s(task, scene, i) / speed
+    if w <= 0:
+        return None
+    near = np.abs(np.asarray(times) - tau) <= w
+    if not near.any():
+        return None
+    goal = step_target(task, scene, task.sim_steps[i])
+    return float(np.min(np.linalg.norm(np.asarray(positions)[near] - goal, axis=1)))
+
+
 def hand_path(p0: np.ndarray, p1: np.ndarray, v0: np.ndarray, v1: np.ndarray, dur: float, s: float) -> np.ndarray:
     """A point of a move at s (0..1 of its duration): the quintic from p0 at velocity v0 to p1
     at v1, at rest in acceleration at both ends (v0 = v1 = 0: the minimum-jerk move)."""
