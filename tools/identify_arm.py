@@ -8,8 +8,9 @@ An Optuna study (TPE, seeded) over the arm's named parameters within their bound
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
 recordings replayed untransported on the physics (sim/replay.py) doing what they did on the
 platform (replay.task_score: 0 when they do, graded towards 1), plus, with a fifth of the
-weight, the model's servo currents against the recorded ones where the recording's cables
-were loaded (replay.current_mismatch: the tension the real cables carried). Trials run in
+weight, the model's servo currents against the recorded ones at the recording's readings, a
+second's median at a time (replay.current_mismatch: the free winding at a few raw units and
+the stall at the limit, the tension the real cables carried). Trials run in
 batches of `--workers` processes, asked and told in order, so that a seed gives the same
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).

@@ -162,6 +162,58 @@ def test_the_recordings_wrap_beside_their_objects_and_wind_freely_first(seed_dir
     assert g["dynamic_grasp"].loaded and min(abs(c) for c in g["dynamic_grasp"].free_current_raw) > 0.4 * R.CURRENT_LIMIT
 
 
+def test_a_recording_reads_its_servos_only_when_they_move(seed_dir):
+    # the platform's recordings hold each servo's last state between readings: ticks and
+    # current change together, and a hold's current never jitters (docs/physics.md)
+    demo, _ = R.load(seed_dir, "stack_two")
+    ticks, cur = demo["tendon_ticks"], demo["tendon_current_raw"].astype(float)
+    fresh = R.fresh_readings(ticks, cur)
+    assert 120 < fresh.sum() < 150 and fresh[0]
+    moved = np.r_[True, np.any(np.diff(ticks, axis=0) != 0, axis=1)]
+    assert (fresh & ~moved).sum() <= 1  # no reading but where the servo moved, the first aside
+    assert not fresh[30:200].any()  # 7 s at rest before the wind: its -49/-46 is held, not read
+
+
+def _currents(model, recorded: np.ndarray, fresh: np.ndarray) -> R.Report:
+    n = len(recorded)
+    z = np.zeros((n, 2))
+    mod = np.broadcast_to(np.asarray(model, dtype=float).reshape(-1, 1), (n, 2))
+    return R.Report("stack_two", False, "", {}, z, mod, recorded, n / R.RATE_HZ, 0, fresh=fresh)
+
+
+def test_the_current_mismatch_compares_readings_free_winding_and_stall_alike():
+    rate = int(R.RATE_HZ)
+    n = 8 * rate
+    rec = np.zeros((n, 2))
+    fresh = np.zeros(n, dtype=bool)
+    # 4 s of free winding: a reading every other sample, swinging +-40 raw about -5 as the servo steps
+    swing = np.where(np.arange(4 * rate) % 4 < 2, 35.0, -45.0)
+    rec[: 4 * rate] = swing[:, None]
+    fresh[: 4 * rate : 2] = True
+    # then the stall's last reading at the limit, held (not read) for 4 s
+    rec[4 * rate :] = -98.0
+    fresh[4 * rate] = True
+    # a model that winds at the recording's few raw units matches; one that needs half the
+    # limit to curl the arm does not, and the held stall is not held against either
+    free = R.current_mismatch(_currents(-5.0, rec, fresh))
+    stiff = R.current_mismatch(_currents(-50.0, rec, fresh))
+    assert free < 0.1 < 0.35 < stiff
+    # where the recording reads its stall, a model at the limit matches it and one at rest does not
+    stall = rec.copy()
+    fresh_stall = fresh.copy()
+    fresh_stall[4 * rate :: 2] = True
+    squeezes = np.r_[np.full(4 * rate, -5.0), np.full(n - 4 * rate, -98.0)]
+    assert (
+        R.current_mismatch(_currents(squeezes, stall, fresh_stall))
+        < 0.1
+        < 0.4
+        < R.current_mismatch(_currents(-5.0, stall, fresh_stall))
+    )
+    assert R.current_mismatch(_currents(-5.0, rec, np.zeros(n, dtype=bool))) == 0.0  # no readings: nothing to compare
+    # magnitudes: the recordings' sign is not one convention (push_red's pull reads +63)
+    assert R.current_mismatch(_currents(5.0, rec, fresh)) == pytest.approx(free)
+
+
 def test_the_shape_probe_prints_each_segment_against_the_object(seed_dir):
     # tools/replay_shape.py (docs/physics.md, where the wrap stops): a row per segment and the
     # tip, with the hinge's stiffness and its cable moment, and a probe of a field of the arm

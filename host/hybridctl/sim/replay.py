@@ -182,14 +182,15 @@ class Report:
     verdict: str
     objects: dict[str, ObjectReport]
     tension_n: np.ndarray  # (N, 2) the cables' tension at each recorded sample
-    current_raw: np.ndarray  # (N, 2) what the model's servos draw, in the register's units
-    recorded_current_raw: np.ndarray  # (N, 2)
+    current_raw: np.ndarray  # (N, 2) what the model's servos draw, in the register's units and sign (winding: negative)
+    recorded_current_raw: np.ndarray  # (N, 2) the recording's, held between its readings (`fresh`)
     sim_s: float
     diverged: int
     end_gap_m: float = math.nan  # the first role's object from the second at the end
     start_gap_m: float = math.nan  # and at the start
     carry: CarryReport | None = None  # item 5's scripted carry after the grasp (replay(carry=...))
     hold_s: float = math.nan  # how long the recording kept its cables wound: from wound to their release
+    fresh: np.ndarray | None = None  # (N,) the samples at which the recording read its servos (`fresh_readings`)
 
     def summary(self) -> str:
         return f"{self.task}: {'OK' if self.ok else 'no'} ({self.verdict}); " + "; ".join(o.line() for o in self.objects.values())
@@ -499,7 +500,7 @@ def replay(
                 record((k * per + j) * STEP_S, w, bus)
         tension[k] = w.tension()
         ma = bus.servos[bus.order[0]].model["current_ma_per_lsb"]
-        current[k] = [-math.copysign(s.current_a, s.tau_m) * 1000.0 / ma for s in servos]
+        current[k] = [math.copysign(s.current_a, s.tau_m) * 1000.0 / ma for s in servos]
         if winding[k]:
             segs = w.data.xpos[seg_ids]
             for name in names:
@@ -577,6 +578,7 @@ def replay(
         gap0,
         carry_rep,
         wound_hold_s(ticks),
+        fresh_readings(ticks[:n], rec_cur),
     )
 
 
@@ -695,17 +697,48 @@ def task_score(rep: Report) -> float:
     return base - 0.3 * lift - 0.5 * near * fallen * (1.0 if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3)
 
 
+def fresh_readings(ticks: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """The samples at which a recording read its servos. The platform's recordings hold each
+    servo's last state until the next reading: ticks and current change together, at 133 of
+    stack_two's 1008 samples, 29 of push_red's 524, and never while a servo stands still (its
+    current does not jitter by one unit in 160 samples of a hold). A held value is not a
+    reading: at rest before stack_two winds, its -49/-46 is the first sample's."""
+    ticks = np.asarray(ticks, dtype=float)
+    current = np.asarray(current, dtype=float)
+    fresh = np.ones(len(ticks), dtype=bool)
+    fresh[1:] = np.any(np.diff(ticks, axis=0) != 0, axis=1) | np.any(np.diff(current, axis=0) != 0, axis=1)
+    return fresh
+
+
+CURRENT_WINDOW_S = 1.0  # the recordings' current is read while a servo moves, swinging +-40 raw as it steps: a median a second
+CURRENT_MIN_READINGS = 3  # readings a window needs to be compared
+
+
 def current_mismatch(rep: Report) -> float:
-    """The model's servo currents against the recorded ones (raw units, 0..1 of the limit):
-    the mean absolute difference where the recording draws half its limit or more (the
-    cables loaded: a wrap, a carry)."""
-    rec = np.abs(rep.recorded_current_raw)
-    mod = np.abs(rep.current_raw)
+    """The model's servo currents against the recorded ones (0..1 of the limit, or more): over
+    each second that holds CURRENT_MIN_READINGS of the recording's readings or more, the
+    median of those readings against the median of the model's current at the same samples,
+    the difference of their magnitudes averaged over the seconds and both servos. Only readings count
+    (`fresh_readings`: a recording's held value is not one), and all of them: the free
+    winding, where the real servos turn thousands of ticks at a few raw units (the cables
+    taken up against little force), as much as the stall at the limit that squeezes the
+    object (docs/physics.md, "What the recordings say without any physics")."""
+    rec = np.asarray(rep.recorded_current_raw, dtype=float)
+    mod = np.asarray(rep.current_raw, dtype=float)
     k = min(len(rec), len(mod))
-    loaded = rec[:k] >= 0.5 * CURRENT_LIMIT
-    if not loaded.any():
+    fresh = rep.fresh[:k] if rep.fresh is not None else fresh_readings(np.zeros((k, 1)), rec[:k])
+    per = max(1, int(round(CURRENT_WINDOW_S * RATE_HZ)))
+    diffs = []
+    for a in range(0, k, per):
+        idx = a + np.flatnonzero(fresh[a : a + per])
+        if len(idx) < CURRENT_MIN_READINGS:
+            continue
+        # magnitudes: the recordings' sign is not one convention (push_red's pull reads +63 where
+        # stack_two's stall reads -98, both winding)
+        diffs.append(np.abs(np.abs(np.median(rec[idx], axis=0)) - np.abs(np.median(mod[idx], axis=0))))
+    if not diffs:
         return 0.0
-    return float(np.mean(np.abs(rec[:k][loaded] - mod[:k][loaded]))) / CURRENT_LIMIT
+    return float(np.mean(diffs)) / CURRENT_LIMIT
 
 
 def write_recording(seed_dir: str, task: str, path: str, params: Params | None = None, target: str | None = None) -> Report:
