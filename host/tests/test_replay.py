@@ -296,6 +296,32 @@ def test_the_identification_scores_a_cylinder_dropped_by_how_long_it_was_held():
     assert short == pytest.approx(1 - 0.09 - 0.1 - 0.5 * 3 / 6 - 0.3 * 3 / 6)
 
 
+def test_the_identification_scores_a_grip_at_the_stall_on_the_way_to_a_lift():
+    # where the recording lifts its object, the arm's contacts at the real servos' stall must
+    # hold its weight: an arm that stalls closing on itself beside the cup is short of one
+    # that squeezes it, lifted or not; a pull has no stall and no grip to score
+    def cup(grip: float, task: str = "stack_two") -> R.Report:
+        role = R.SCENES[task].roles[0]
+        o = R.ObjectReport(role, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.01, 135.0, grip=grip)
+        z = np.zeros((1, 2))
+        return R.Report(task, False, "", {role: o}, z, z, z, 30.0, 0, 0.5, 0.5)
+
+    none, half, full = (R.task_score(cup(g)) for g in (0.0, 0.5, 1.0))
+    assert none - full == pytest.approx(0.1) and none > half > full
+    assert R.task_score(cup(math.nan)) == none  # no stall read: nothing to score
+    assert R.task_score(cup(1.0, "push_red")) == R.task_score(cup(0.0, "push_red"))
+
+
+def test_the_grip_is_read_from_where_both_servos_hold_the_limit():
+    limit = R.CURRENT_LIMIT
+    cur = np.zeros((40, 2))
+    cur[5] = [-99, -98]  # one reading near the limit: a step's, not a stall
+    cur[20:] = [-97, -99]
+    assert R._stall_start(cur, 0) == 20
+    cur[25:, 1] = -0.5 * limit  # one servo let go before the run was long enough
+    assert R._stall_start(cur, 0) == 40  # never stalled: past the end
+
+
 def _lift(seed_dir: str, kg: float) -> R.Report:
     return R.replay(seed_dir, "dynamic_grasp", R.with_scene(R.IDENTIFIED, **{"dynamic_grasp.red_kg": kg}), carry=R.Carry())
 

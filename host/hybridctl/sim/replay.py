@@ -159,6 +159,9 @@ class ObjectReport:
     held_s: float = 0.0  # its longest hold (off the table and touching the arm)
     dropped_m: float = 0.0  # the highest it was let go of in the air and fell from (0: never dropped)
     dropped_at_s: float = math.nan  # and when (the replay's time)
+    grip: float = (
+        math.nan
+    )  # while the recording's servos stall before its lift: what the arm's contacts could hold of its weight (`_grip`)
 
     def line(self) -> str:
         what = (
@@ -171,6 +174,7 @@ class ObjectReport:
             + (f", {self.end_off_table_m * 1000:.0f} mm off the table" if self.end_off_table_m > LIFTED_M else "")
             + (f"; the arm {self.approach_m * 1000:.0f} mm off it while winding" if math.isfinite(self.approach_m) else "")
             + (f", round {self.wrap_deg:.0f} deg of it" if self.wrap_deg > 0 else "")
+            + (f", gripping {self.grip:.0%} of its weight at the stall" if math.isfinite(self.grip) else "")
             + (f"; dropped from {self.dropped_m * 1000:.0f} mm at {self.dropped_at_s:.1f} s" if self.dropped_m > 0 else "")
         )
 
@@ -331,6 +335,32 @@ def _held(w: PhysicsWorld, name: str, seg_ids: list[int], seg_r: np.ndarray, hal
     return bool(np.any(np.maximum(radial, axial) < 0.01))
 
 
+def _stall_start(current: np.ndarray, start: int) -> int:
+    """The first sample from `start` at which both servos hold the limit: STALL_RUN samples in a
+    row at STALL_SHARE of it or more (a single reading near it is a step's, not a stall)."""
+    at = np.all(np.abs(current[start:]) >= STALL_SHARE * CURRENT_LIMIT, axis=1)
+    run = np.convolve(at, np.ones(STALL_RUN), "valid") >= STALL_RUN
+    return start + int(np.argmax(run)) if run.any() else len(current)
+
+
+def _grip(w: PhysicsWorld, name: str, seg_ids: set[int]) -> float:
+    """What the arm's contacts on the object could hold of its weight now: the friction they
+    offer (each contact's coefficient times its normal force) over the object's weight."""
+    m, d = w.model, w.data
+    b = m.body(name).id
+    f6 = np.zeros(6)
+    hold = 0.0
+    for i in range(d.ncon):
+        c = d.contact[i]
+        b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+        if b not in (b1, b2) or (b2 if b1 == b else b1) not in seg_ids:
+            continue
+        w.mj.mj_contactForce(m, d, i, f6)
+        hold += float(c.friction[0]) * abs(float(f6[0]))
+    weight = float(m.body_subtreemass[b]) * w.spec.gravity
+    return hold / weight if weight > 0 else 0.0
+
+
 @dataclass
 class Carry:
     """Issue 34 item 5's lift, after a recording's own grasp: where the recording's lift ends
@@ -408,6 +438,8 @@ def _carry(w: PhysicsWorld, bus, name: str, table: float, carry: Carry, held_now
 # cables (up, for a grasp; across the table, for a pull) and the object did not come with it
 # (`early_stop`): nothing after can be a success
 EARLY_STOP_RISE_M = 0.15
+STALL_SHARE = 0.85  # a servo held this near the current limit
+STALL_RUN = 6  # for this many samples (0.3 s) is stalled (`wrap_geometry` reads the recordings so)
 
 
 def replay(
@@ -478,6 +510,15 @@ def replay(
     wound_k = int(np.argmax(winding)) if winding.any() else len(winding)
     wound_at = demo["position_m"][min(wound_k, len(winding) - 1)]
     per = int(round(1.0 / RATE_HZ / STEP_S))
+    # the grip (`_grip`) is measured from where the recording reads both servos stalled at the
+    # limit, their cables wound, until its tool has risen EARLY_STOP_RISE_M: the lift well begun
+    rec_cur = demo.get("tendon_current_raw", np.zeros((len(fl), 2))).astype(np.int64)
+    rec_cur = np.where(rec_cur > 32767, rec_cur - 65536, rec_cur)
+    fresh = fresh_readings(ticks, rec_cur)
+    stall_k = _stall_start(rec_cur, wound_k)
+    rise_k = next((k for k in range(stall_k, len(fl)) if demo["position_m"][k, 2] > wound_at[2] + EARLY_STOP_RISE_M), len(fl))
+    grips: dict[str, list[float]] = {k: [] for k in names}
+    seg_set = set(seg_ids)
     lifted_k = -1  # with `carry`: where the recording's lift ends (its tool stops rising, lift_m up or more)
     if carry is not None:
         z = demo["position_m"][:, 2]
@@ -508,6 +549,9 @@ def replay(
                 d = np.hypot(segs[:, 0] - c[0], segs[:, 1] - c[1]) - radius[name] - seg_r
                 gaps[name].append(max(float(d.min()), 0.0))
                 wraps[name] = max(wraps[name], _wrap_deg(w, name, seg_ids, seg_r, spec.arm.seg_len / 2))
+        if stall_k <= k < rise_k:
+            for name in names:
+                grips[name].append(_grip(w, name, seg_set))
         for name in names:
             p = w.body_pos(name)
             h = _bottom(w, name) - table
@@ -554,6 +598,7 @@ def replay(
             holds[name].longest / RATE_HZ,
             holds[name].dropped_m,
             holds[name].drop_sample / RATE_HZ if holds[name].dropped_m > 0 else math.nan,
+            float(np.mean(np.minimum(grips[name], 1.0))) if grips[name] else math.nan,
         )
         for name in names
     }
@@ -562,8 +607,7 @@ def replay(
     if len(scene.roles) > 1:
         gap = float(np.hypot(*(w.body_pos(scene.roles[0])[:2] - w.body_pos(scene.roles[1])[:2])))
         gap0 = float(np.hypot(*(start[scene.roles[0]][:2] - places[scene.roles[1]][:2])))
-    rec_cur = demo.get("tendon_current_raw", np.zeros((len(fl), 2))).astype(np.int64)
-    rec_cur = np.where(rec_cur > 32767, rec_cur - 65536, rec_cur)[:n]
+    rec_cur = rec_cur[:n]
     return Report(
         task,
         ok,
@@ -578,7 +622,7 @@ def replay(
         gap0,
         carry_rep,
         wound_hold_s(ticks),
-        fresh_readings(ticks[:n], rec_cur),
+        fresh[:n],
     )
 
 
@@ -666,8 +710,10 @@ def with_scene(params: Params, **scene: float) -> Params:
 def task_score(rep: Report) -> float:
     """How far a replay is from doing what the recording did, 0 (it did) to 1 (nothing like
     it): graded, so that a search can climb it. The way there, a tenth each: the arm came
-    near the object while the cables wound, and wrapped it (the most of its circumference
-    touched, up to half). Then stacking: the large cup lifted upright (30 %) and ended on the
+    near the object while the cables wound, wrapped it (the most of its circumference
+    touched, up to half), and, where the recording lifts it, gripped it while the real servos
+    stalled before the lift (`ObjectReport.grip`: the platform lifted it, so the real wrap
+    held it there, and its stall was against the object). Then stacking: the large cup lifted upright (30 %) and ended on the
     small one (50 %); pulling: the cylinder brought to the goal, upright (80 %); placing:
     lifted (30 %), then brought to the goal (50 %, a third of it if not carried there); a grasp: lifted (50 %) and carried (30 %).
     A lift counts as far as it was upright (issue 34 item 5: within 20 deg, then by the
@@ -683,11 +729,12 @@ def task_score(rep: Report) -> float:
         return 0.0
     reach = 0.1 * (1.0 - min(a.approach_m / 0.1, 1.0)) if math.isfinite(a.approach_m) else 0.0
     wrap = 0.1 * min(a.wrap_deg / 180.0, 1.0)
+    grip = 0.1 * a.grip if math.isfinite(a.grip) and scene.judge != "pulled" else 0.0
     upright = 1.0 if a.tilt_at_lift_deg < UPRIGHT_DEG else max(0.0, math.cos(math.radians(a.tilt_at_lift_deg)))
     kept = 1.0 if a.dropped_m == 0 else (min(a.held_s / rep.hold_s, 1.0) if rep.hold_s > 0 else 0.0)
     upright *= kept
     lift = min(a.lifted_m / 0.08, 1.0) * upright
-    base = 1.0 - reach - wrap
+    base = 1.0 - reach - wrap - grip
     if scene.judge == "grasped":
         return base - 0.5 * lift - 0.3 * min(a.carried_m / 0.3, 1.0) * upright
     near = max(0.0, 1.0 - rep.end_gap_m / rep.start_gap_m) if rep.start_gap_m > 0 else 0.0
@@ -823,8 +870,8 @@ def wrap_geometry(seed_dir: str, task: str) -> WrapGeometry:
     free, mean, loaded = [], [], False
     for j in range(2):
         # the limit held: six samples in a row at 85 % of it or more
-        at = np.abs(cur[i:, j]) >= 0.85 * CURRENT_LIMIT
-        run = np.convolve(at, np.ones(6), "valid") >= 6
+        at = np.abs(cur[i:, j]) >= STALL_SHARE * CURRENT_LIMIT
+        run = np.convolve(at, np.ones(STALL_RUN), "valid") >= STALL_RUN
         k = i + int(np.argmax(run)) if run.any() else len(ticks) - 1
         loaded = loaded or bool(run.any())
         # never loaded: the furthest it wound
