@@ -392,6 +392,21 @@ def held_values(base: dict, free: list[str]) -> dict:
     return held
 
 
+def parse_hold(text: str) -> dict:
+    """--hold's NAME=VALUE,... as values within their parameters' bounds (ValueError: which, and why)."""
+    out: dict = {}
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        name, eq, value = item.partition("=")
+        row = next((p for p in PARAMETERS if p[0] == name), None)
+        if row is None or not eq:
+            raise ValueError(f"{item!r}: not NAME=VALUE of a parameter ({', '.join(p[0] for p in PARAMETERS)})")
+        v = float(value)
+        if not row[1] <= v <= row[2]:
+            raise ValueError(f"{name} = {v:g} lies outside its bounds {row[1]:g}..{row[2]:g}")
+        out[name] = int(v) if row[3] != "float" else v
+    return out
+
+
 def identified_values() -> dict:
     """The values the code holds (sim/physics.py IDENTIFIED_ARM, sim/replay.py IDENTIFIED), by
     the study's parameter names."""
@@ -608,6 +623,12 @@ def main() -> int:
         choices=sorted(BASES),
         help="with --free: the study whose best is held and started from (FIRST_STUDY, ..., NINTH_STUDY)",
     )
+    ap.add_argument(
+        "--hold",
+        default="",
+        help="hold these parameters at these values (NAME=VALUE,...; within their bounds), searched by no one: a"
+        " structural reading to test against the recordings (spine_d_m=0,spine_tip_d_m=0: no core)",
+    )
     a = ap.parse_args()
     names = [p[0] for p in PARAMETERS]
     free = [f for f in a.free.split(",") if f]
@@ -615,8 +636,15 @@ def main() -> int:
     if unknown:
         print(f"--free {','.join(unknown)}: no such parameter; the parameters are {', '.join(names)}")
         return 2
+    try:
+        hold = parse_hold(a.hold)
+    except ValueError as e:
+        print(f"--hold: {e}")
+        return 2
     base = BASES[a.base]
     held = held_values(base, free) if free else {}
+    held.update(hold)
+    free = [f for f in free if f not in hold]
     for k, v in held.items():
         lo, hi = next((p[1], p[2]) for p in PARAMETERS if p[0] == k)
         if k in base and not lo <= v <= hi:
@@ -637,6 +665,8 @@ def main() -> int:
         name += f"-from-{a.base}"
     if a.robust > 1:
         name += f"-robust{a.robust}"
+    if hold:
+        name += "-hold-" + "-".join(f"{k}={v:g}" for k, v in hold.items())
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name=name,

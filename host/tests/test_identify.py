@@ -112,3 +112,12 @@ def test_a_robust_trial_scores_the_mean_of_its_neighbourhood(seed_dir):
     detail = t.user_attrs["detail"]
     (near,) = detail["neighbours"]
     assert t.value == pytest.approx((detail["push_red"]["score"] + near) / 2, abs=1e-4)
+
+
+def test_a_structural_reading_is_held_within_its_bounds_and_refused_outside_them():
+    tool = _tool()
+    assert tool.parse_hold("spine_d_m=0, guides=3") == {"spine_d_m": 0.0, "guides": 3}
+    assert tool.parse_hold("") == {}
+    for bad, why in (("spine_d_m=0.02", "outside its bounds"), ("bogus=1", "not NAME=VALUE"), ("guides", "not NAME=VALUE")):
+        with pytest.raises(ValueError, match=why):
+            tool.parse_hold(bad)
