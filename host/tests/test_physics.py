@@ -607,3 +607,33 @@ def test_the_guides_stop_each_hinge_where_their_edges_meet_and_not_before():
     assert w.tension()[0] < 150.0
     assert r.max() < 1.25, r.round(2)  # the guides' edges hold the cable's moment
     assert (r > 0.95).sum() >= 8, r.round(2)  # and many hinges have come to them
+
+
+def test_the_cables_friction_in_their_channels_is_the_capstans_and_stays_finite():
+    """Each bending hinge holds T (e^(mu phi) - 1) of friction on its cable's lever (the
+    capstan equation, PhysicsWorld.channel_friction): more with tension and with the angle
+    the cable turns through, nothing without friction; and in a world come apart (a hinge
+    at a million radians) it stays finite rather than overflowing."""
+    import warnings
+
+    w = P.PhysicsWorld(P.WorldSpec(arm=P.IDENTIFIED_ARM))
+    w.set_channel_mu(0.11)
+    w.tension = lambda: np.array([30.0, 20.0])  # type: ignore[method-assign]
+    q = w._bend_qpos
+    w.data.qpos[q] = 0.0
+    w.data.qpos[q[6]] = 0.4
+    w.channel_friction()
+    loss = w.model.dof_frictionloss[w._bend_dofs]
+    assert loss[6] == pytest.approx(50.0 * math.expm1(0.11 * 0.4) * w._lever[6])
+    assert np.all(np.delete(loss, 6) == 0.0)  # straight hinges turn the cable through nothing
+    w.data.qpos[q[6]] = 0.8
+    w.channel_friction()
+    assert w.model.dof_frictionloss[w._bend_dofs][6] > loss[6]
+    w.data.qpos[q] = 1e6
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        w.channel_friction()
+    assert np.all(np.isfinite(w.model.dof_frictionloss))
+    w.set_channel_mu(0.0)
+    w.channel_friction()
+    assert np.all(w.model.dof_frictionloss[w._bend_dofs] == 0.0)

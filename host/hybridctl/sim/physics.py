@@ -706,7 +706,9 @@ class PhysicsWorld:
         slides: each hinge gets that force on its cable's lever as dry friction, from the
         cables' tensions now (held for the steps of this call)."""
         T = float(self.tension().sum())
-        phi = np.abs(self.data.qpos[self._bend_qpos])
+        # no hinge bends past a half turn but in a world come apart (MuJoCo then resets it):
+        # bounded, its friction stays finite instead of overflowing
+        phi = np.minimum(np.abs(self.data.qpos[self._bend_qpos]), math.pi)
         self.model.dof_frictionloss[self._bend_dofs] = T * np.expm1(self.channel_mu * phi) * self._lever
 
     def run(self, seconds: float) -> None:
