@@ -87,8 +87,23 @@ PARAMETERS = [
         "the bending cable's side from the flange's +x: every recording has its object 133-157 deg from +x, to either side",
     ),
     ("twist_base_deg", 0.0, 360.0, "float", "where the twisting cable enters, from the bending cable (platform.md: one side)"),
-    ("twist_cross", 0.15, 0.35, "float", "where along the arm it crosses (platform.md: about a quarter)"),
-    ("twist_span", 0.05, 0.3, "float", "over how much of the length it crosses to the other side"),
+    (
+        "twist_cross",
+        0.15,
+        0.65,
+        "float",
+        "where along the arm it crosses, the crossing's middle (platform.md: it reverses about a quarter of the way"
+        " along and runs on to the opposite side at the far end: a crossing at a quarter, or one from a quarter to"
+        " the tip, its middle at 0.6)",
+    ),
+    (
+        "twist_span",
+        0.05,
+        0.85,
+        "float",
+        "over how much of the length it crosses to the other side: a short crossing, up to the whole way from a"
+        " quarter to the tip (a half turn spiralled round the distal part)",
+    ),
     ("twist_hand", -1, 1, "hand", "the hand of the crossing"),
     (
         "case_m",

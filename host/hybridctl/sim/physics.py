@@ -165,8 +165,10 @@ class SoftArmSpec:
     # either side of it (the model before the paper's description); "paper" as
     # platform.md has it: the bending cable along one side (+x), the twisting cable entering
     # at twist_base_deg, crossing to the opposite side (+180 deg) round the axis over
-    # twist_span of the length, centred at twist_cross of it (a quarter in the paper's
-    # drawing), turning the hand twist_hand (+1 or -1)
+    # twist_span of the length, centred at twist_cross of it, turning the hand twist_hand (+1
+    # or -1). platform.md: it "reverses direction roughly a quarter of the way along the arm,
+    # and runs on to the opposite side at the far end": a short crossing at a quarter, or a
+    # half turn spiralled from a quarter to the tip (twist_cross 0.625, twist_span 0.75)
     routing: str = "side"
     ventral_deg: float = 0.0  # "paper": the bending cable's side, from the flange's +x
     twist_base_deg: float = 90.0
