@@ -293,7 +293,7 @@ def test_the_identification_scores_a_cylinder_dropped_by_how_long_it_was_held():
 
     kept, short, brief = (R.task_score(grasp(s, d)) for s, d in ((6.0, 0.0), (3.0, 0.4), (0.6, 0.4)))
     assert kept == 0.0 < short < brief
-    assert short == pytest.approx(1 - 0.09 - 0.1 - 0.5 * 3 / 6 - 0.3 * 3 / 6)
+    assert short == pytest.approx(1 - 0.09 - 0.1 - 0.4 * 3 / 6 - 0.3 * 3 / 6)
 
 
 def test_the_identification_scores_a_grip_at_the_stall_on_the_way_to_a_lift():
@@ -307,6 +307,12 @@ def test_the_identification_scores_a_grip_at_the_stall_on_the_way_to_a_lift():
         return R.Report(task, False, "", {role: o}, z, z, z, 30.0, 0, 0.5, 0.5)
 
     none, half, full = (R.task_score(cup(g)) for g in (0.0, 0.5, 1.0))
+    # the way there and the outcome come to 1: a replay that did everything but pass the judge
+    # (a cylinder dropped as it is set down, held the whole hold) scores no better than a pass
+    red = R.ObjectReport("red", 0.4, 5.0, 0.6, 0.6, 0.0, 0.0, 0.0, 240.0, 6.0, 0.03, 12.0, grip=1.0)
+    z = np.zeros((1, 2))
+    dropped = R.Report("dynamic_grasp", False, "", {"red": red}, z, z, z, 30.0, 0, hold_s=6.0)
+    assert R.task_score(dropped) == pytest.approx(0.0, abs=1e-9)
     assert none - full == pytest.approx(0.1) and none > half > full
     assert R.task_score(cup(math.nan)) == none  # no stall read: nothing to score
     assert R.task_score(cup(1.0, "push_red")) == R.task_score(cup(0.0, "push_red"))

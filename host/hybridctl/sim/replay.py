@@ -713,9 +713,11 @@ def task_score(rep: Report) -> float:
     near the object while the cables wound, wrapped it (the most of its circumference
     touched, up to half), and, where the recording lifts it, gripped it while the real servos
     stalled before the lift (`ObjectReport.grip`: the platform lifted it, so the real wrap
-    held it there, and its stall was against the object). Then stacking: the large cup lifted upright (30 %) and ended on the
-    small one (50 %); pulling: the cylinder brought to the goal, upright (80 %); placing:
-    lifted (30 %), then brought to the goal (50 %, a third of it if not carried there); a grasp: lifted (50 %) and carried (30 %).
+    held it there, and its stall was against the object). Then, so that the parts come to 1
+    and only a replay the judge passes scores 0: stacking, the large cup lifted upright (30 %)
+    and ended on the small one (40 %); pulling, the cylinder brought to the goal, upright (80
+    %, no grip); placing, lifted (30 %), then brought to the goal (40 %, a third of it if not
+    carried there); a grasp, lifted (40 %) and carried (30 %).
     A lift counts as far as it was upright (issue 34 item 5: within 20 deg, then by the
     cosine of its tilt): a grasp the judge passes held lying or turned over is not yet one.
     And as far as it was held: an object dropped counts its lift and carry by the share of the
@@ -736,12 +738,12 @@ def task_score(rep: Report) -> float:
     lift = min(a.lifted_m / 0.08, 1.0) * upright
     base = 1.0 - reach - wrap - grip
     if scene.judge == "grasped":
-        return base - 0.5 * lift - 0.3 * min(a.carried_m / 0.3, 1.0) * upright
+        return base - 0.4 * lift - 0.3 * min(a.carried_m / 0.3, 1.0) * upright
     near = max(0.0, 1.0 - rep.end_gap_m / rep.start_gap_m) if rep.start_gap_m > 0 else 0.0
     fallen = 0.5 if a.end_tilt_deg > UPRIGHT_DEG else 1.0
     if scene.judge == "pulled":
         return base - 0.8 * near * fallen
-    return base - 0.3 * lift - 0.5 * near * fallen * (1.0 if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3)
+    return base - 0.3 * lift - 0.4 * near * fallen * (1.0 if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3)
 
 
 def fresh_readings(ticks: np.ndarray, current: np.ndarray) -> np.ndarray:
