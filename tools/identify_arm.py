@@ -384,6 +384,39 @@ NINTH_STUDY = {
     "stack_two.small_d": 0.064148,
     "stack_two.large_kg": 0.0452012,
 }
+# The thirteenth study's best (the ninth's command from the ninth's best, on the score that reads
+# the servos only where the recording did and grades the grip at their stall, the twisting
+# cable's crossing free to run to the tip, 2026-12-24: #263 of 300, objective 0.3157; the
+# ninth's values 0.3291 there). Not adopted: stack_two's cup gripped at the stall and lifted
+# 209 mm, but dropped 3 s into the lift, as are all 19 of its 27 replays that lift it; the
+# dynamic grasp held at 27-34 deg (the ninth's 15-26); 21 of the 55 replays as the
+# platform's (the ninth's 23); eight continuous parameters fail at the margins' first step
+# (the ninth's five). A fourteenth study starts from it
+THIRTEENTH_STUDY = {
+    "e_pa": 52771.3,
+    "spine_d_m": 0.00483988,
+    "spine_tip_d_m": 0.00258871,
+    "spine_end": 0.950085,
+    "liners": 2,
+    "guides": 1,
+    "guide_fill": 0.857538,
+    "guide_radius": 0.877012,
+    "channel_offset": 0.690079,
+    "channel_taper": 0.883836,
+    "ventral_deg": 225.166,
+    "twist_base_deg": 248.403,
+    "twist_cross": 0.221857,
+    "twist_span": 0.14439,
+    "twist_hand": 1,
+    "case_m": 0.147972,
+    "pulley_radius_m": 0.00509526,
+    "channel_mu": 0.106112,
+    "rubber_friction": 0.665739,
+    "stack_two.table_z": -0.0542175,
+    "stack_two.large_d": 0.0894122,
+    "stack_two.small_d": 0.0661462,
+    "stack_two.large_kg": 0.0543088,
+}
 BASES = {
     "first": FIRST_STUDY,
     "second": SECOND_STUDY,
@@ -391,6 +424,7 @@ BASES = {
     "seventh": SEVENTH_STUDY,
     "eighth": EIGHTH_STUDY,
     "ninth": NINTH_STUDY,
+    "thirteenth": THIRTEENTH_STUDY,
 }
 
 
