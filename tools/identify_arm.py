@@ -417,6 +417,38 @@ THIRTEENTH_STUDY = {
     "stack_two.small_d": 0.0661462,
     "stack_two.large_kg": 0.0543088,
 }
+# The fourteenth study's best (`--trials 240 --startup 30 --base thirteenth --free` all 23,
+# the thirteenth's score, 2026-12-24: #183 of 240, objective 0.2031; the thirteenth's values
+# 0.3139 there). Not adopted: it carries stack_two's cup (lifted 283 mm) and sets it down 121
+# mm from the small one, but held lying, 66 deg from upright, as are the 14 of the 27 replays
+# that lift it (52-74 deg); the dynamic grasp held at 34-39 deg; 22 of the 55 replays as the
+# platform's (its margins not run)
+FOURTEENTH_STUDY = {
+    "e_pa": 51941.4,
+    "spine_d_m": 0.00559775,
+    "spine_tip_d_m": 0.00242264,
+    "spine_end": 0.987578,
+    "liners": 2,
+    "guides": 3,
+    "guide_fill": 0.81217,
+    "guide_radius": 0.731732,
+    "channel_offset": 0.739238,
+    "channel_taper": 0.940604,
+    "ventral_deg": 222.492,
+    "twist_base_deg": 265.184,
+    "twist_cross": 0.180788,
+    "twist_span": 0.183169,
+    "twist_hand": 1,
+    "case_m": 0.146437,
+    "pulley_radius_m": 0.00517507,
+    "channel_mu": 0.0791873,
+    "rubber_friction": 0.676059,
+    "stack_two.table_z": -0.0437404,
+    "stack_two.large_d": 0.084543,
+    "stack_two.small_d": 0.0716423,
+    "stack_two.large_kg": 0.0350918,
+}
+
 BASES = {
     "first": FIRST_STUDY,
     "second": SECOND_STUDY,
@@ -425,6 +457,7 @@ BASES = {
     "eighth": EIGHTH_STUDY,
     "ninth": NINTH_STUDY,
     "thirteenth": THIRTEENTH_STUDY,
+    "fourteenth": FOURTEENTH_STUDY,
 }
 
 
