@@ -159,9 +159,8 @@ class ObjectReport:
     held_s: float = 0.0  # its longest hold (off the table and touching the arm)
     dropped_m: float = 0.0  # the highest it was let go of in the air and fell from (0: never dropped)
     dropped_at_s: float = math.nan  # and when (the replay's time)
-    grip: float = (
-        math.nan
-    )  # while the recording's servos stall before its lift: what the arm's contacts could hold of its weight (`_grip`)
+    # while the recording's servos stall before its lift: what the arm's contacts could hold of its weight (`_grip`)
+    grip: float = math.nan
 
     def line(self) -> str:
         what = (
