@@ -318,6 +318,21 @@ def test_the_identification_scores_a_grip_at_the_stall_on_the_way_to_a_lift():
     assert R.task_score(cup(1.0, "push_red")) == R.task_score(cup(0.0, "push_red"))
 
 
+def test_a_cup_carried_lying_to_the_small_one_scores_short_of_one_carried_upright():
+    # stacking asks the cup upright: brought to within 12 cm of the small one hanging at 66 deg
+    # (the fourteenth study's) is further from a stack than the same carry upright, and no
+    # better than pushing it there; what is carried at 80 deg still counts as much as a push
+    def carried(tilt: float, lifted: float = 0.28, dropped: float = 0.0) -> float:
+        o = R.ObjectReport("large", lifted, tilt, 0.77, 0.33, 0.0, 0.0, 0.004, 210.0, 10.0, dropped, grip=1.0)
+        z = np.zeros((1, 2))
+        return R.task_score(R.Report("stack_two", False, "", {"large": o}, z, z, z, 50.0, 0, 0.12, 0.38, hold_s=13.6))
+
+    upright, lying, flat = carried(5.0), carried(66.0), carried(80.0)
+    assert upright < lying < flat
+    pushed = carried(0.0, lifted=0.0)
+    assert flat < pushed  # the lift's own credit stays; the carry's is a push's
+
+
 def test_the_grip_is_read_from_where_both_servos_hold_the_limit():
     limit = R.CURRENT_LIMIT
     cur = np.zeros((40, 2))

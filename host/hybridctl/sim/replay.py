@@ -716,7 +716,8 @@ def task_score(rep: Report) -> float:
     and only a replay the judge passes scores 0: stacking, the large cup lifted upright (30 %)
     and ended on the small one (40 %); pulling, the cylinder brought to the goal, upright (80
     %, no grip); placing, lifted (30 %), then brought to the goal (40 %, a third of it if not
-    carried there); a grasp, lifted (40 %) and carried (30 %).
+    carried there); a grasp, lifted (40 %) and carried (30 %). Stacked or placed, what was
+    carried there counts as far as it was upright in the lift (but never less than pushed).
     A lift counts as far as it was upright (issue 34 item 5: within 20 deg, then by the
     cosine of its tilt): a grasp the judge passes held lying or turned over is not yet one.
     And as far as it was held: an object dropped counts its lift and carry by the share of the
@@ -742,7 +743,10 @@ def task_score(rep: Report) -> float:
     fallen = 0.5 if a.end_tilt_deg > UPRIGHT_DEG else 1.0
     if scene.judge == "pulled":
         return base - 0.8 * near * fallen
-    return base - 0.3 * lift - 0.4 * near * fallen * (1.0 if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3)
+    # brought there held, dropped, or pushed; and, held, as far as it was upright: a cup carried
+    # lying and set down near the goal is not yet a stack or a place
+    carried = upright if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3
+    return base - 0.3 * lift - 0.4 * near * fallen * carried
 
 
 def fresh_readings(ticks: np.ndarray, current: np.ndarray) -> np.ndarray:
