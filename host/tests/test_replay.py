@@ -321,7 +321,8 @@ def test_the_identification_scores_a_grip_at_the_stall_on_the_way_to_a_lift():
 def test_a_cup_carried_lying_to_the_small_one_scores_short_of_one_carried_upright():
     # stacking asks the cup upright: brought to within 12 cm of the small one hanging at 66 deg
     # (the fourteenth study's) is further from a stack than the same carry upright, and no
-    # better than pushing it there; what is carried at 80 deg still counts as much as a push
+    # better than pushing it there; carried at 80 deg its carry is worth less than a push's,
+    # and the lift's own credit still puts it ahead of one
     def carried(tilt: float, lifted: float = 0.28, dropped: float = 0.0) -> float:
         o = R.ObjectReport("large", lifted, tilt, 0.77, 0.33, 0.0, 0.0, 0.004, 210.0, 10.0, dropped, grip=1.0)
         z = np.zeros((1, 2))
@@ -330,7 +331,7 @@ def test_a_cup_carried_lying_to_the_small_one_scores_short_of_one_carried_uprigh
     upright, lying, flat = carried(5.0), carried(66.0), carried(80.0)
     assert upright < lying < flat
     pushed = carried(0.0, lifted=0.0)
-    assert flat < pushed  # the lift's own credit stays; the carry's is a push's
+    assert flat < pushed  # the lift's credit outweighs a carry worth less than a push's
 
 
 def test_the_grip_is_read_from_where_both_servos_hold_the_limit():

@@ -717,7 +717,7 @@ def task_score(rep: Report) -> float:
     and ended on the small one (40 %); pulling, the cylinder brought to the goal, upright (80
     %, no grip); placing, lifted (30 %), then brought to the goal (40 %, a third of it if not
     carried there); a grasp, lifted (40 %) and carried (30 %). Stacked or placed, what was
-    carried there counts as far as it was upright in the lift (but never less than pushed).
+    carried there counts as far as it was upright in the lift: past 72 deg, less than a push (0.3).
     A lift counts as far as it was upright (issue 34 item 5: within 20 deg, then by the
     cosine of its tilt): a grasp the judge passes held lying or turned over is not yet one.
     And as far as it was held: an object dropped counts its lift and carry by the share of the
