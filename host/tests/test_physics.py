@@ -194,12 +194,17 @@ def test_lying_beside_a_cylinder_the_pulled_arm_wraps_it_and_drags_it():
 
 def test_the_wrap_holds_a_light_cylinder_and_lets_a_heavy_one_slip():
     """What the wrap holds against the table's friction (0.6), the cables at the length they
-    were wound to: 150 g goes the whole 0.4 m (above), 300 g slips out after about a quarter
-    of a metre, 1.2 kg within 10 cm. (A wrap that lifts is not reached: README.)"""
+    were wound to: 150 g goes the whole 0.4 m (above) and so does 300 g, 600 g slips out
+    after about a quarter of a metre, 1.2 kg within 10 cm. (Before the contacts' friction
+    stopped creeping, P.IMPRATIO, 300 g slipped out after a quarter of a metre.)"""
     _, moved_300, _ = _wrap_and_drag(0.3)
+    _, moved_600, _ = _wrap_and_drag(0.6)
     _, moved_1200, w = _wrap_and_drag(1.2)
-    print(f"300 g moved {moved_300.round(3).tolist()} m, 1.2 kg {moved_1200.round(3).tolist()} m")
-    assert 0.1 < moved_300[1] < 0.38, moved_300
+    print(
+        f"300 g moved {moved_300.round(3).tolist()} m, 600 g {moved_600.round(3).tolist()} m, 1.2 kg {moved_1200.round(3).tolist()} m"
+    )
+    assert moved_300[1] > 0.38, moved_300
+    assert 0.1 < moved_600[1] < 0.38, moved_600
     assert moved_1200[1] < 0.1, moved_1200
     assert w.diverged() == 0
 
@@ -637,3 +642,28 @@ def test_the_cables_friction_in_their_channels_is_the_capstans_and_stays_finite(
     w.set_channel_mu(0.0)
     w.channel_friction()
     assert np.all(w.model.dof_frictionloss[w._bend_dofs] == 0.0)
+
+
+def test_below_its_friction_limit_a_cup_stands_on_a_slope_and_past_it_slides():
+    """Coulomb's static friction does not creep; MuJoCo's soft friction does, at a rate that
+    falls as impratio rises (P.IMPRATIO). A stack_two cup (89 mm, 54 g) standing on the table
+    with gravity turned to a slope at 80 % of the friction angle (the table's and the cup's
+    0.6) stays within 1 mm in 5 s (at MuJoCo's default impratio of 1 it creeps about 14 mm);
+    on a slope past the angle it slides, the limit itself unchanged."""
+
+    def slid(slope_deg: float) -> float:
+        cup = P.CylinderSpec("cup", 0.9, 0.9, diameter_m=0.089, height_m=0.09, mass_kg=0.054)
+        w = P.PhysicsWorld(P.WorldSpec(objects=[cup]))
+        w.place(np.array([0.3, -0.3, 0.6]), P.DOWN_XYZW)
+        w.run(0.5)  # settled on the level table
+        a = math.radians(slope_deg)
+        w.model.opt.gravity[:] = [P.GRAVITY * math.sin(a), 0.0, -P.GRAVITY * math.cos(a)]
+        w.run(0.5)
+        start = w.body_pos("cup").copy()
+        w.run(5.0)
+        assert w.diverged() == 0
+        return float(np.linalg.norm(w.body_pos("cup") - start))
+
+    limit = math.degrees(math.atan(0.6))
+    assert slid(0.8 * limit) < 1e-3
+    assert slid(1.1 * limit) > 0.1

@@ -353,8 +353,9 @@ def test_the_identified_arm_lifts_carries_and_holds_a_cylinder_and_a_heavy_one_l
     # low, the way the platform made it): where the recording's lift ends, a script carries the
     # flange 20 cm in 2 s and holds it 5 s. The 150 g cylinder must come with it, held all the
     # while (the 7 s at the replay's 20 Hz, to a sample). The measure by which a 300 g one is
-    # held less well than a 75 g one: how long it stays held from the script's start, then how
-    # high it ends
+    # held less well than a 75 g one: how long it stays held from the script's start, then the
+    # least grip over the hold (the friction the wrap offers over the weight: with both held
+    # the 7 s, how far each was from slipping)
     mid = _lift(seed_dir, 0.15)
     c = mid.carry
     assert c is not None and c.started, mid.summary()
@@ -362,14 +363,12 @@ def test_the_identified_arm_lifts_carries_and_holds_a_cylinder_and_a_heavy_one_l
     assert c.held_s >= 7.0 - 1 / R.RATE_HZ and c.end_height_m >= c.start_height_m - 0.02, c.line()
     light, heavy = _lift(seed_dir, 0.075).carry, _lift(seed_dir, 0.3).carry
     assert light is not None and heavy is not None
-    assert (heavy.held_s, heavy.end_height_m) < (light.held_s, light.end_height_m), (light.line(), heavy.line())
+    assert (heavy.held_s, heavy.grip) < (light.held_s, light.grip), (light.line(), heavy.line())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 34 item 5's 20 deg: the ninth study's arm holds the 150 g cylinder through the carry and the hold at "
-    "18-21 deg (docs/physics.md, the ninth study); strict, so that the arm that meets it says so",
-)
 def test_the_identified_arm_holds_the_cylinder_within_20_deg_of_upright(seed_dir):
+    # issue 34 item 5's 20 deg, over the scripted carry and hold. It failed (21.3 deg, a strict
+    # xfail) while MuJoCo's friction crept below its limit; with it held (physics.IMPRATIO) the
+    # ninth study's arm holds the 150 g cylinder at 14 deg at most
     c = _lift(seed_dir, 0.15).carry
     assert c is not None and c.started and c.max_tilt_deg <= 20, c.line() if c else ""

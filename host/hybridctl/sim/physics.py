@@ -136,6 +136,15 @@ CABLE_RADIUS_M = 0.0008  # the cables' radius (drawn so; a guide holds its chann
 ARMATURE = 1e-8
 ARMATURE_OMEGA_DT = 0.5
 TIMESTEP_S = 0.001
+# MuJoCo's friction is a soft constraint: below the friction limit a contact still creeps, at
+# a rate inversely proportional to impratio (the ratio of the friction's impedance to the
+# normal's; measured here, a 54 g cup standing on a plane tilted 28 deg, 83 % of its friction
+# angle: 2.8 mm/s at MuJoCo's default of 1, 0.28 at 10, 0.028 at 100), so that at 1 a wrap
+# holding a cup with ten times its weight in friction lets it slide out within seconds
+# (stack_two's replay, docs/physics.md). Coulomb's static friction does not creep; 100 is what
+# MuJoCo Menagerie's legged robots (Unitree Go2, A1) set for the same reason, and it changes
+# no friction limit: a contact past its limit slides as before
+IMPRATIO = 100.0
 DOWN_XYZW = np.array([1.0, 0.0, 0.0, 0.0])  # the flange's z (and the soft arm) pointing down
 GRAVITY = 9.81
 
@@ -505,7 +514,7 @@ def mjcf(spec: WorldSpec) -> str:
             f'solreflimit="{CABLE_SOLREF[0]} {CABLE_SOLREF[1]}"><site site="f{k}"/>{sites}</spatial>'
         )
     return f"""<mujoco model="hybridctl">
-  <option timestep="{TIMESTEP_S}" gravity="0 0 {-spec.gravity}" integrator="implicitfast" cone="elliptic" jacobian="dense"/>
+  <option timestep="{TIMESTEP_S}" gravity="0 0 {-spec.gravity}" integrator="implicitfast" cone="elliptic" impratio="{IMPRATIO:g}" jacobian="dense"/>
   <worldbody>
     <geom name="table" type="plane" pos="0 0 {spec.table_z}" size="2 2 0.1" friction="0.6 0.005 0.0001" contype="1" conaffinity="3"/>
     <body name="flange" pos="0.5 0 0.6">

@@ -383,17 +383,21 @@ class CarryReport:
     end_height_m: float = 0.0  # its bottom over the table at the end of the hold (0: on it)
     held_s: float = 0.0  # how long it stayed held (off the table, touching the arm) from the script's start
     slip_m: float = 0.0  # how far it slid down the arm: its fall relative to the flange, start to end
+    # the least grip over the hold while held (`_grip`: the friction the arm's contacts offer
+    # over the object's weight): how much more it could have held, 0 if it was not held
+    grip: float = 0.0
 
     def line(self) -> str:
         if not self.started:
             return "never held off the table: not carried"
         return (
             f"from {self.start_height_m * 1000:.0f} mm up: carried {self.carried_m * 1000:.0f} mm, held {self.held_s:.1f} s, "
-            f"ends {self.end_height_m * 1000:.0f} mm up, tilted at most {self.max_tilt_deg:.0f} deg, slid {self.slip_m * 1000:.0f} mm"
+            f"ends {self.end_height_m * 1000:.0f} mm up, tilted at most {self.max_tilt_deg:.0f} deg, slid {self.slip_m * 1000:.0f} mm, "
+            f"gripping at least {self.grip:.1f} times its weight in the hold"
         )
 
 
-def _carry(w: PhysicsWorld, bus, name: str, table: float, carry: Carry, held_now) -> CarryReport:
+def _carry(w: PhysicsWorld, bus, name: str, table: float, carry: Carry, held_now, grip_now) -> CarryReport:
     """The scripted carry and hold, from where the world is (the servos keep their goals)."""
     p0, q0 = w.target()
     p1 = p0 + np.array([-carry.carry_m, 0.0, 0.0])
@@ -404,6 +408,7 @@ def _carry(w: PhysicsWorld, bus, name: str, table: float, carry: Carry, held_now
     n_carry, n_hold = int(round(carry.carry_s / STEP_S)), int(round(carry.hold_s / STEP_S))
     per = int(round(1.0 / RATE_HZ / STEP_S))
     carried_m = 0.0
+    grip = math.inf
     for i in range(n_carry + n_hold):
         u = min(1.0, (i + 1) / n_carry)
         w.set_target(p0 + (p1 - p0) * (u * u * u * (10 + u * (-15 + 6 * u))), q0)
@@ -419,6 +424,8 @@ def _carry(w: PhysicsWorld, bus, name: str, table: float, carry: Carry, held_now
             still = still and _bottom(w, name) - table > LIFTED_M and held_now()
             if still:
                 held_s += per * STEP_S
+            if i >= n_carry:
+                grip = min(grip, grip_now() if still else 0.0)
         if w.diverged():
             break
     end = w.body_pos(name)
@@ -430,6 +437,7 @@ def _carry(w: PhysicsWorld, bus, name: str, table: float, carry: Carry, held_now
         max(0.0, _bottom(w, name) - table),
         held_s,
         float(w.flange_pos()[2] - end[2]) - rel0,
+        grip if math.isfinite(grip) else 0.0,
     )
 
 
@@ -566,7 +574,15 @@ def replay(
                 last_xy[name] = None
         if carry is not None and k == lifted_k:
             if holds[role].held and _bottom(w, role) - table >= carry.lift_m:
-                carry_rep = _carry(w, bus, role, table, carry, lambda: _held(w, role, seg_ids, seg_r, spec.arm.seg_len / 2))
+                carry_rep = _carry(
+                    w,
+                    bus,
+                    role,
+                    table,
+                    carry,
+                    lambda: _held(w, role, seg_ids, seg_r, spec.arm.seg_len / 2),
+                    lambda: _grip(w, role, seg_set),
+                )
             n = k + 1
             tension, current = tension[:n], current[:n]
             break
