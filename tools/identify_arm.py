@@ -449,6 +449,38 @@ FOURTEENTH_STUDY = {
     "stack_two.large_kg": 0.0350918,
 }
 
+# The sixteenth study's best (`--trials 240 --startup 30 --base thirteenth --free` all 23, on
+# friction that does not creep, physics.IMPRATIO 100, 2026-12-24: #216 of 240, objective
+# 0.2234; the thirteenth's values 0.2565 there). Not adopted: stack_two's cup carried at 11
+# deg to the small one and knocked over as the cables let go; push_red's demonstration ends
+# 37 mm from its goal and 10 of its 15 trials never reach the cylinder: 13 of the 55 replays
+# as the platform's (its margins not run)
+SIXTEENTH_STUDY = {
+    "e_pa": 53136.3,
+    "spine_d_m": 0.00471146,
+    "spine_tip_d_m": 0.00266085,
+    "spine_end": 0.937574,
+    "liners": 2,
+    "guides": 1,
+    "guide_fill": 0.8947,
+    "guide_radius": 0.861948,
+    "channel_offset": 0.721171,
+    "channel_taper": 0.892228,
+    "ventral_deg": 233.225,
+    "twist_base_deg": 249.759,
+    "twist_cross": 0.260918,
+    "twist_span": 0.183221,
+    "twist_hand": 1,
+    "case_m": 0.148945,
+    "pulley_radius_m": 0.00518762,
+    "channel_mu": 0.119949,
+    "rubber_friction": 0.647887,
+    "stack_two.table_z": -0.0524149,
+    "stack_two.large_d": 0.0874714,
+    "stack_two.small_d": 0.0649542,
+    "stack_two.large_kg": 0.0508749,
+}
+
 BASES = {
     "first": FIRST_STUDY,
     "second": SECOND_STUDY,
@@ -458,6 +490,7 @@ BASES = {
     "ninth": NINTH_STUDY,
     "thirteenth": THIRTEENTH_STUDY,
     "fourteenth": FOURTEENTH_STUDY,
+    "sixteenth": SIXTEENTH_STUDY,
 }
 
 
@@ -530,7 +563,9 @@ def evaluate(values: dict, tasks: list[str], max_s: float | None = None) -> tupl
     out = {}
     total = 0.0
     for task in tasks:
-        rep = R.replay(SEED, task, params, max_s=max_s, early_stop=True)
+        # a recording ("push_red"), or one of its recorded trials transported ("push_red@target_10")
+        name, _, target = task.partition("@")
+        rep = R.replay(SEED, name, params, max_s=max_s, early_stop=True, target=target or None)
         s = R.task_score(rep) + CURRENT_WEIGHT * R.current_mismatch(rep)
         total += s
         out[task] = {"score": round(s, 4), "ok": rep.ok, "summary": rep.summary(), "diverged": rep.diverged}
@@ -680,7 +715,12 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=120)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--calibrate", default="push_red,stack_two")
+    ap.add_argument(
+        "--calibrate",
+        default="push_red,stack_two",
+        help="the replays the search fits (comma-separated): a recording's demonstration (push_red), or one of its "
+        "recorded trials transported with the paper's settings (push_red@target_10)",
+    )
     ap.add_argument("--validate", default="dynamic_grasp,heat_map_skill")
     ap.add_argument("--out", default="identify.json")
     ap.add_argument("--study", default="identify-study", help="the study's folder (its journal; resumed if it exists)")
@@ -738,6 +778,16 @@ def main() -> int:
     import optuna
 
     cal = a.calibrate.split(",")
+    for task in cal + [t for t in a.validate.split(",") if t]:
+        name, _, target = task.partition("@")
+        path = os.path.join(SEED, name, "keypoints.json")
+        if not os.path.exists(path):
+            ap.error(f"no recording {name!r} in {SEED}: name a folder there (push_red, stack_two, ...)")
+        if target:
+            with open(path) as f:
+                trials = [t["trial"] for t in json.load(f).get("targets", [])]
+            if target not in trials:
+                ap.error(f"{name} has no recorded trial {target!r}: its trials are {', '.join(trials) or 'none'}")
     val = [t for t in a.validate.split(",") if t]
     os.makedirs(a.study, exist_ok=True)
     path = os.path.join(a.study, "journal.log")

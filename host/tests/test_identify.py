@@ -121,3 +121,26 @@ def test_a_structural_reading_is_held_within_its_bounds_and_refused_outside_them
     for bad, why in (("spine_d_m=0.02", "outside its bounds"), ("bogus=1", "not NAME=VALUE"), ("guides", "not NAME=VALUE")):
         with pytest.raises(ValueError, match=why):
             tool.parse_hold(bad)
+
+
+def test_a_recorded_trial_calibrates_as_its_transported_replay_and_a_missing_one_is_refused(seed_dir):
+    # "push_red@target_8": the recording's trial transported with the paper's settings (the
+    # replay the validation table runs), not the demonstration again
+    import subprocess
+    import sys
+
+    tool = _tool()
+    _score, detail = tool.evaluate(dict(tool.NINTH_STUDY), ["push_red", "push_red@target_8"], max_s=1.0)
+    assert set(detail) == {"push_red", "push_red@target_8"}
+    from hybridctl.sim import replay as R
+
+    rep = R.replay(seed_dir, "push_red", R.IDENTIFIED, max_s=1.0, early_stop=True, target="target_8")
+    assert detail["push_red@target_8"]["summary"] == rep.summary()
+    assert detail["push_red"]["summary"] != rep.summary()  # the cylinder stands elsewhere
+    out = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "tools", "identify_arm.py"), "--calibrate", "push_red@target_99", "--trials", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode != 0 and "push_red has no recorded trial 'target_99': its trials are target_0" in out.stderr

@@ -318,6 +318,30 @@ def test_the_identification_scores_a_grip_at_the_stall_on_the_way_to_a_lift():
     assert R.task_score(cup(1.0, "push_red")) == R.task_score(cup(0.0, "push_red"))
 
 
+def test_a_stack_scores_the_cup_where_the_platforms_stood_as_its_recording_let_go(seed_dir):
+    # stack_two lets its cup go (its servos half unwound) at 38.15 s: the second before, the
+    # real cup stood on the small one, the tool come down onto it
+    demo, _ = R.load(seed_dir, "stack_two")
+    window = R.release_window(demo["tendon_ticks"])
+    assert (window.start / R.RATE_HZ, window.stop / R.RATE_HZ) == pytest.approx((37.15, 38.15))
+    ticks = np.zeros((40, 2))
+    ticks[10:] = -5000.0  # wound and never let out: no release
+    assert len(R.release_window(ticks)) == 0
+    ticks[30:] = -2000.0  # let out past half at sample 30
+    assert R.release_window(ticks) == range(30 - int(R.RATE_HZ), 30)  # the second before
+
+    # the cup there scores 0.1 of the way to a stack, graded over PLACE_SCALE_M; not measured
+    # (no release, or not a stack) is no credit
+    def placed(err: float) -> float:
+        o = R.ObjectReport("large", 0.25, 10.0, 0.9, 0.3, 90.0, 0.0, 0.01, 210.0, 20.0, grip=1.0, place_err_m=err)
+        z = np.zeros((1, 2))
+        return R.task_score(R.Report("stack_two", False, "", {"large": o}, z, z, z, 50.0, 0, 0.3, 0.38, hold_s=13.6))
+
+    there, half, far = placed(0.0), placed(R.PLACE_SCALE_M / 2), placed(2 * R.PLACE_SCALE_M)
+    assert far - there == pytest.approx(0.1) and there < half < far
+    assert placed(math.nan) == far
+
+
 def test_a_cup_carried_lying_to_the_small_one_scores_short_of_one_carried_upright():
     # stacking asks the cup upright: brought to within 12 cm of the small one hanging at 66 deg
     # (the fourteenth study's) is further from a stack than the same carry upright, and no

@@ -161,6 +161,10 @@ class ObjectReport:
     dropped_at_s: float = math.nan  # and when (the replay's time)
     # while the recording's servos stall before its lift: what the arm's contacts could hold of its weight (`_grip`)
     grip: float = math.nan
+    # stacked or placed: how far it was, over the second before the recording let it go
+    # (`release_window`), from where the platform's stood then (on the other's top, or at the
+    # goal on the table, centred): the median distance of its centre
+    place_err_m: float = math.nan
 
     def line(self) -> str:
         what = (
@@ -174,6 +178,11 @@ class ObjectReport:
             + (f"; the arm {self.approach_m * 1000:.0f} mm off it while winding" if math.isfinite(self.approach_m) else "")
             + (f", round {self.wrap_deg:.0f} deg of it" if self.wrap_deg > 0 else "")
             + (f", gripping {self.grip:.0%} of its weight at the stall" if math.isfinite(self.grip) else "")
+            + (
+                f", {self.place_err_m * 1000:.0f} mm from the platform's at the release"
+                if math.isfinite(self.place_err_m)
+                else ""
+            )
             + (f"; dropped from {self.dropped_m * 1000:.0f} mm at {self.dropped_at_s:.1f} s" if self.dropped_m > 0 else "")
         )
 
@@ -526,6 +535,15 @@ def replay(
     rise_k = next((k for k in range(stall_k, len(fl)) if demo["position_m"][k, 2] > wound_at[2] + EARLY_STOP_RISE_M), len(fl))
     grips: dict[str, list[float]] = {k: [] for k in names}
     seg_set = set(seg_ids)
+    # stacked or placed: where the platform's object stood as the recording let it go (its
+    # servos had let out half their wind): centred on the other's top (its tag), or on the
+    # table at the goal's tag; the recording did what it did, the judge says where that is
+    release = release_window(ticks) if scene.judge in ("stacked", "placed") else range(0)
+    place_errs: list[float] = []
+    if len(release):
+        src = {o["tag_id"]: np.array(o["position_m"], dtype=float) for o in kp["source_keypoints"]}
+        base_tag = next(o.tag for o in scene.objects if o.name == scene.roles[1])
+        place_at = src[base_tag] + [0.0, 0.0, _cylinder(w, role).height_m / 2]
     lifted_k = -1  # with `carry`: where the recording's lift ends (its tool stops rising, lift_m up or more)
     if carry is not None:
         z = demo["position_m"][:, 2]
@@ -559,6 +577,8 @@ def replay(
         if stall_k <= k < rise_k:
             for name in names:
                 grips[name].append(_grip(w, name, seg_set))
+        if k in release:
+            place_errs.append(float(np.linalg.norm(w.body_pos(role) - place_at)))
         for name in names:
             p = w.body_pos(name)
             h = _bottom(w, name) - table
@@ -614,6 +634,7 @@ def replay(
             holds[name].dropped_m,
             holds[name].drop_sample / RATE_HZ if holds[name].dropped_m > 0 else math.nan,
             float(np.mean(np.minimum(grips[name], 1.0))) if grips[name] else math.nan,
+            float(np.median(place_errs)) if name == role and place_errs else math.nan,
         )
         for name in names
     }
@@ -639,6 +660,23 @@ def replay(
         wound_hold_s(ticks),
         fresh[:n],
     )
+
+
+RELEASE_SHARE = 0.5  # a recording has let its object go once its servos let out this share of their wind
+
+
+def release_window(ticks: np.ndarray) -> range:
+    """The second of samples before a recording let its object go: before the servo that winds
+    furthest, past its furthest, has let out RELEASE_SHARE of that wind again (stack_two:
+    37.2-38.2 s, the large cup on the small one, the tool come down onto it); empty if it
+    never does."""
+    travel = np.abs(ticks - ticks[0]).max(axis=1)
+    peak = int(np.argmax(travel))
+    out = np.nonzero(travel[peak:] < RELEASE_SHARE * travel[peak])[0]
+    if travel[peak] <= 0 or not len(out):
+        return range(0)
+    k = peak + int(out[0])
+    return range(max(peak, k - int(RATE_HZ)), k)
 
 
 def wound_hold_s(ticks: np.ndarray) -> float:
@@ -722,6 +760,11 @@ def with_scene(params: Params, **scene: float) -> Params:
     return replace(params, scene={**params.scene, **scene})
 
 
+# the place at the release graded over 10 cm (a cup held that far from the real one's place is
+# nowhere near the small one's 6.5 cm top; the sixteenth study's arm, knocking it over, 59 mm)
+PLACE_SCALE_M = 0.1
+
+
 def task_score(rep: Report) -> float:
     """How far a replay is from doing what the recording did, 0 (it did) to 1 (nothing like
     it): graded, so that a search can climb it. The way there, a tenth each: the arm came
@@ -729,10 +772,12 @@ def task_score(rep: Report) -> float:
     touched, up to half), and, where the recording lifts it, gripped it while the real servos
     stalled before the lift (`ObjectReport.grip`: the platform lifted it, so the real wrap
     held it there, and its stall was against the object). Then, so that the parts come to 1
-    and only a replay the judge passes scores 0: stacking, the large cup lifted upright (30 %)
-    and ended on the small one (40 %); pulling, the cylinder brought to the goal, upright (80
-    %, no grip); placing, lifted (30 %), then brought to the goal (40 %, a third of it if not
-    carried there); a grasp, lifted (40 %) and carried (30 %). Stacked or placed, what was
+    and only a replay the judge passes scores 0: stacking, the large cup lifted upright (30 %),
+    where the platform's stood as its recording let it go (10 %, `ObjectReport.place_err_m`,
+    graded to PLACE_SCALE_M) and ended on the small one (30 %); pulling, the cylinder brought
+    to the goal, upright (80 %, no grip); placing, the same as stacking, the goal for the
+    small one (the goal's share a third if not carried there); a grasp, lifted (40 %) and
+    carried (30 %). Stacked or placed, what was
     carried there counts as far as it was upright in the lift: past 72 deg, less than a push (0.3).
     A lift counts as far as it was upright (issue 34 item 5: within 20 deg, then by the
     cosine of its tilt): a grasp the judge passes held lying or turned over is not yet one.
@@ -762,7 +807,8 @@ def task_score(rep: Report) -> float:
     # brought there held, dropped, or pushed; and, held, as far as it was upright: a cup carried
     # lying and set down near the goal is not yet a stack or a place
     carried = upright if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3
-    return base - 0.3 * lift - 0.4 * near * fallen * carried
+    place = 0.1 * (1.0 - min(a.place_err_m / PLACE_SCALE_M, 1.0)) if math.isfinite(a.place_err_m) else 0.0
+    return base - 0.3 * lift - 0.3 * near * fallen * carried - place
 
 
 def fresh_readings(ticks: np.ndarray, current: np.ndarray) -> np.ndarray:
