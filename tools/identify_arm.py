@@ -481,6 +481,39 @@ SIXTEENTH_STUDY = {
     "stack_two.large_kg": 0.0508749,
 }
 
+# The eighteenth study's best (`--trials 200 --startup 30 --base sixteenth --free` all 23, on
+# friction that does not creep and the score with the place at the release, calibrated on
+# push_red's demonstration and its trial furthest from it (push_red@target_8), stack_two and
+# dynamic_grasp, 2026-12-24: #152 of 200, objective 0.0680; the sixteenth's values 0.2119
+# there). Adopted (IDENTIFIED_ARM, replay.IDENTIFIED): every calibration replay does what the
+# platform did, stack_two's cup stacked on the small one; heat_map_skill's pick placed on its
+# goal; 30 of the 55 replays as the platform's
+EIGHTEENTH_STUDY = {
+    "e_pa": 55273.2,
+    "spine_d_m": 0.00369094,
+    "spine_tip_d_m": 0.00173882,
+    "spine_end": 0.969046,
+    "liners": 2,
+    "guides": 4,
+    "guide_fill": 0.700978,
+    "guide_radius": 0.612899,
+    "channel_offset": 0.79742,
+    "channel_taper": 0.784121,
+    "ventral_deg": 233.472,
+    "twist_base_deg": 169.775,
+    "twist_cross": 0.212019,
+    "twist_span": 0.805915,
+    "twist_hand": 1,
+    "case_m": 0.138267,
+    "pulley_radius_m": 0.00500597,
+    "channel_mu": 0.00449329,
+    "rubber_friction": 0.706602,
+    "stack_two.table_z": -0.051267,
+    "stack_two.large_d": 0.0783095,
+    "stack_two.small_d": 0.0731807,
+    "stack_two.large_kg": 0.0535799,
+}
+
 BASES = {
     "first": FIRST_STUDY,
     "second": SECOND_STUDY,
@@ -491,6 +524,7 @@ BASES = {
     "thirteenth": THIRTEENTH_STUDY,
     "fourteenth": FOURTEENTH_STUDY,
     "sixteenth": SIXTEENTH_STUDY,
+    "eighteenth": EIGHTEENTH_STUDY,
 }
 
 
@@ -554,6 +588,15 @@ def params_of(values: dict):
     )
 
 
+def replay_of(task: str, params, max_s: float | None = None):
+    """A calibration replay: a recording's demonstration ("push_red"), or one of its recorded
+    trials transported with the paper's settings ("push_red@target_8")."""
+    from hybridctl.sim import replay as R
+
+    name, _, target = task.partition("@")
+    return R.replay(SEED, name, params, max_s=max_s, early_stop=True, target=target or None)
+
+
 def evaluate(values: dict, tasks: list[str], max_s: float | None = None) -> tuple[float, dict]:
     """The calibration objective at these values: the mean over `tasks` of how far each replay
     is from what its recording did, plus the current mismatch (`max_s`: replay only so far)."""
@@ -563,9 +606,7 @@ def evaluate(values: dict, tasks: list[str], max_s: float | None = None) -> tupl
     out = {}
     total = 0.0
     for task in tasks:
-        # a recording ("push_red"), or one of its recorded trials transported ("push_red@target_10")
-        name, _, target = task.partition("@")
-        rep = R.replay(SEED, name, params, max_s=max_s, early_stop=True, target=target or None)
+        rep = replay_of(task, params, max_s)
         s = R.task_score(rep) + CURRENT_WEIGHT * R.current_mismatch(rep)
         total += s
         out[task] = {"score": round(s, 4), "ok": rep.ok, "summary": rep.summary(), "diverged": rep.diverged}
@@ -662,10 +703,8 @@ MARGIN_STEPS = (0.02, 0.05, 0.1, 0.2, 0.4)  # moves tried, as shares of a parame
 
 
 def _ok_tasks(values: dict, tasks: list[str]) -> bool:
-    from hybridctl.sim import replay as R
-
     params = params_of(values)
-    return all(R.replay(SEED, t, params, early_stop=True).ok for t in tasks)
+    return all(replay_of(t, params).ok for t in tasks)
 
 
 def _margin(args: tuple[dict, list[str], str, int]) -> tuple[str, int, float, bool]:

@@ -64,8 +64,8 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
     values = tool.identified_values()
     names = {p[0] for p in tool.PARAMETERS}
     assert set(values) == names and set(tool.THIRD_STUDY) == set(tool.FIFTH_STUDY) == set(tool.EIGHTH_STUDY) == names
-    assert set(tool.NINTH_STUDY) == names
-    assert values == tool.NINTH_STUDY  # the code holds the ninth study's best
+    assert set(tool.NINTH_STUDY) == set(tool.EIGHTEENTH_STUDY) == names
+    assert values == tool.EIGHTEENTH_STUDY  # the code holds the eighteenth study's best
     assert set(tool.FIRST_STUDY) == set(tool.SECOND_STUDY) == names - {"guide_radius"}  # added with the third
     for name, lo, hi, kind, _src in tool.PARAMETERS:
         if kind == "hand":
@@ -130,7 +130,7 @@ def test_a_recorded_trial_calibrates_as_its_transported_replay_and_a_missing_one
     import sys
 
     tool = _tool()
-    _score, detail = tool.evaluate(dict(tool.NINTH_STUDY), ["push_red", "push_red@target_8"], max_s=1.0)
+    _score, detail = tool.evaluate(dict(tool.EIGHTEENTH_STUDY), ["push_red", "push_red@target_8"], max_s=1.0)
     assert set(detail) == {"push_red", "push_red@target_8"}
     from hybridctl.sim import replay as R
 

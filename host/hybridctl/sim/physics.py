@@ -290,44 +290,39 @@ class SoftArmSpec:
 
 # The arm identified from the platform's own recordings (issue 34; docs/physics.md,
 # "Identifying the arm"), in studies recorded in BENCHMARKS.md (tools/identify_arm.py
-# FIRST_STUDY, SECOND_STUDY, FIFTH_STUDY, EIGHTH_STUDY, NINTH_STUDY): the first two (`--trials
-# 300 --workers 2 --startup 40 --seed 0`, then --free the routing, the frictions, stack_two's
-# scene) and the fifth (--base second --free the guides, where they meet, the core's length
-# and the case) calibrated on push_red's and stack_two's demonstrations; the eighth
-# (`--calibrate push_red,stack_two,dynamic_grasp --validate heat_map_skill --base fifth --free`
-# all 23) on dynamic_grasp's lift too, counted only as far as it was upright; the ninth, every
-# value here (the eighth's command with `--base eighth`, 2026-12-24: #211 of 300, 0.3313), on
-# a score that also counts a lift only as far as it was held, for the eighth's cylinder was
-# flung up 42 cm and let fall. (The third and fourth studies ran the guides' stops in radians
-# where MJCF reads degrees, a stop near 1 deg that gave way under load: withdrawn, THIRD_STUDY
-# keeps the record. The seventh, on a score blind to a grasp's tilt, sat on a knife's edge in
-# ten parameters: not adopted.) It pulls as push_red did; it lifts dynamic_grasp's 7 cm,
-# 150 g cylinder 44 cm at 18 deg, carries it and sets it down, in its demonstration and nine
-# of its ten trials, and holds it through a scripted 20 cm carry and 5 s (issue 34 item 5, at
-# 18-21 deg); stack_two's cup it wraps without squeezing it, and the cup stays on the table.
-# Not yet the rig's arm: the tasks' scripted demonstrations (tasks/*.toml [sim] steps) lay
-# issue 15's arm on the table, and have to be revised to grasp beside the object as the
-# recordings do before it can be. The studies' values to six digits; the replay's other
+# FIRST_STUDY ... EIGHTEENTH_STUDY). Every value here is the eighteenth's (2026-12-24: #152 of
+# 200, objective 0.0680): `--calibrate push_red,push_red@target_8,stack_two,dynamic_grasp
+# --validate heat_map_skill --base sixteenth --free` all 23, on friction that does not creep
+# below its limit (IMPRATIO) and a score that also grades where stack_two's cup was as the
+# recording let it go. The studies before it (the ninth's arm was this one until then) ran on
+# creeping friction, which let a gripped cup slide out within seconds. It pulls as push_red
+# did, its demonstration and 14 of its 15 trials; lifts dynamic_grasp's 7 cm, 150 g cylinder
+# 39-41 cm at 16-25 deg and sets it down, in all eleven; stacks stack_two's cup on the small
+# one in its demonstration and two of its trials (18 more carried there upright and knocked
+# over as the cables let go); and places heat_map_skill's pick on its goal: 30 of the 55. Its
+# twisting cable runs from 170 deg round the arm at the flange and spirals over 81 % of the
+# length from a fifth of the way: platform.md's "reverses direction roughly a quarter of the
+# way along" read as the spiral. The studies' values to six digits; the replay's other
 # unknowns (the pulley's radius, the cables' friction in their channels, the rubber's on
 # plastic, stack_two's cups) are in sim/replay.py's IDENTIFIED.
 IDENTIFIED_ARM = SoftArmSpec(
-    e_pa=66935.0,
-    spine_d_m=0.00535866,
-    spine_tip_d_m=0.00258816,
-    spine_end=0.854288,
+    e_pa=55273.2,
+    spine_d_m=0.00369094,
+    spine_tip_d_m=0.00173882,
+    spine_end=0.969046,
     liners=2,
-    guides=5,
-    guide_fill=0.856458,
-    guide_radius=0.874231,
-    channel_offset=0.62105,
-    channel_taper=0.915827,
+    guides=4,
+    guide_fill=0.700978,
+    guide_radius=0.612899,
+    channel_offset=0.79742,
+    channel_taper=0.784121,
     routing="paper",
-    ventral_deg=226.738,
-    twist_base_deg=235.199,
-    twist_cross=0.202987,
-    twist_span=0.198615,
+    ventral_deg=233.472,
+    twist_base_deg=169.775,
+    twist_cross=0.212019,
+    twist_span=0.805915,
     twist_hand=1,
-    case_m=0.142863,
+    case_m=0.138267,
 )
 
 
