@@ -298,8 +298,9 @@ class SoftArmSpec:
 # creeping friction, which let a gripped cup slide out within seconds. It pulls as push_red
 # did, its demonstration and 14 of its 15 trials; lifts dynamic_grasp's 7 cm, 150 g cylinder
 # 39-41 cm at 16-25 deg and sets it down, in all eleven; stacks stack_two's cup on the small
-# one in its demonstration and two of its trials (18 more carried there upright and knocked
-# over as the cables let go); and places heat_map_skill's pick on its goal: 30 of the 55. Its
+# one in its demonstration and two of its trials (15 more carried there upright and knocked
+# over as the cables let go); and places heat_map_skill's pick on its goal: 30 of the 55. A
+# knife's edge still: twelve of its parameters break a calibration replay at a 2 % move. Its
 # twisting cable runs from 170 deg round the arm at the flange and spirals over 81 % of the
 # length from a fifth of the way: platform.md's "reverses direction roughly a quarter of the
 # way along" read as the spiral. The studies' values to six digits; the replay's other
