@@ -666,8 +666,9 @@ RELEASE_SHARE = 0.5  # a recording has let its object go once its servos let out
 
 
 def release_window(ticks: np.ndarray) -> range:
-    """The second of samples before a recording let its object go: before the servo that winds
-    furthest, past its furthest, has let out RELEASE_SHARE of that wind again (stack_two:
+    """The second of samples before a recording let its object go: before its servos' wind (at
+    each sample the further wound of the two), past its furthest, has let out RELEASE_SHARE of
+    that again (stack_two:
     37.2-38.2 s, the large cup on the small one, the tool come down onto it); empty if it
     never does."""
     travel = np.abs(ticks - ticks[0]).max(axis=1)
