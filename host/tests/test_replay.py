@@ -90,6 +90,28 @@ def test_the_scene_stands_on_the_table_its_tags_give(seed_dir):
     assert abs(top - R.RED_HEIGHT_M - table) < 1e-9  # the same red cylinder as push_red's
 
 
+def test_a_transported_trial_has_the_demonstrations_objects_and_table_where_its_camera_saw_them(seed_dir):
+    """The same cups on the same table in every trial: a trial moves its objects in x and y
+    to its tags, and keeps the demonstration's heights and table (the tags' heights differ
+    from trial to trial by the camera's error alone; the transported path keeps its z)."""
+    demo, kp = R.load(seed_dir, "stack_two")
+    spec, table = R.world_of(R.SCENES["stack_two"], kp, R.IDENTIFIED)
+    moved, kp7 = R.transported(seed_dir, "stack_two", "target_7", demo, kp)
+    spec7, table7 = R.world_of(R.SCENES["stack_two"], kp7, R.IDENTIFIED)
+    assert table7 == table
+    tags = {k["tag_id"]: k["position_m"] for k in kp7["source_keypoints"]}
+    for o, o7 in zip(spec.objects, spec7.objects):
+        assert o7.height_m == o.height_m
+        tag = tags[next(s.tag for s in R.SCENES["stack_two"].objects if s.name == o.name)]
+        assert (o7.x, o7.y) == (tag[0], tag[1])
+    # target_7's small cup's tag reads 32 mm below the demonstration's: its error, not a shorter cup
+    assert abs(tags[13][2] - next(k for k in kp["source_keypoints"] if k["tag_id"] == 13)["position_m"][2]) > 0.03
+    assert np.array_equal(moved["position_m"][:, 2], demo["position_m"][:, 2])  # the paper's transport keeps z
+    _demo, kp = R.load(seed_dir, "push_red")
+    _moved, kp8 = R.transported(seed_dir, "push_red", "target_8", _demo, kp)
+    assert R.world_of(R.SCENES["push_red"], kp8, R.IDENTIFIED)[1] == R.world_of(R.SCENES["push_red"], kp, R.IDENTIFIED)[1]
+
+
 def test_the_replay_cli_reports_and_writes_recordings(seed_dir, tmp_path):
     from click.testing import CliRunner
 

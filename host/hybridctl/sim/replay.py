@@ -220,7 +220,9 @@ def transported(
     seed_dir: str, task: str, target: str, demo: dict[str, np.ndarray], kp: dict
 ) -> tuple[dict[str, np.ndarray], dict]:
     """The recording transported to one of its trials (the paper's settings), and that trial's
-    keypoints in the place of the source's: what `replay(target=...)` replays."""
+    keypoints in the place of the source's: what `replay(target=...)` replays. The source's
+    stay beside them (`scene_keypoints`): the objects' heights and the table are the
+    demonstration's (`world_of`)."""
     folder = os.path.join(seed_dir, task)
     trials = {t["trial"]: t["keypoints"] for t in kp.get("targets", [])}
     if target not in trials:
@@ -231,12 +233,22 @@ def transported(
     out = dict(demo)
     out["position_m"] = np.asarray(res.demo_pos, dtype=float)
     out["orientation_wxyz"] = np.asarray(res.demo_quat, dtype=float)[:, [3, 0, 1, 2]]
-    return out, {"source_keypoints": trials[target]}
+    return out, {"source_keypoints": trials[target], "scene_keypoints": kp["source_keypoints"]}
 
 
 def world_of(scene: Scene, keypoints: dict, params: Params) -> tuple[WorldSpec, float]:
-    """The physics world of a seed scene: the objects at their source keypoints, the table."""
+    """The physics world of a seed scene: the objects at their source keypoints, the table.
+
+    In a transported trial the objects stand where that trial's camera saw them, in x and y;
+    their heights and the table's are the demonstration's (`scene_keypoints`, from
+    `transported`). The same cups on the same table: a tag's height differs from trial to
+    trial by the camera's error alone (its sd over a recording's trials 5-12 mm, push_red's
+    goal tag, flat on the table, -38 to -1 mm, and no tilted plane explains it, its residual
+    sd as large), and that error stays in the transported path, as it did on the platform."""
     src = {k["tag_id"]: np.array(k["position_m"], dtype=float) for k in keypoints["source_keypoints"]}
+    if "scene_keypoints" in keypoints:
+        z = {k["tag_id"]: float(k["position_m"][2]) for k in keypoints["scene_keypoints"]}
+        src = {t: np.array([p[0], p[1], z[t]]) for t, p in src.items()}
     sp = params.scene
     table = scene.table_z
     if scene.task == "stack_two":
@@ -541,9 +553,9 @@ def replay(
     release = release_window(ticks) if scene.judge in ("stacked", "placed") else range(0)
     place_errs: list[float] = []
     if len(release):
-        src = {o["tag_id"]: np.array(o["position_m"], dtype=float) for o in kp["source_keypoints"]}
-        base_tag = next(o.tag for o in scene.objects if o.name == scene.roles[1])
-        place_at = src[base_tag] + [0.0, 0.0, _cylinder(w, role).height_m / 2]
+        base = next(o for o in spec.objects if o.name == scene.roles[1])  # its top, or the goal on the table
+        top = table + (base.height_m if isinstance(base, CylinderSpec) else 0.0)
+        place_at = np.array([base.x, base.y, top + _cylinder(w, role).height_m / 2])
     lifted_k = -1  # with `carry`: where the recording's lift ends (its tool stops rising, lift_m up or more)
     if carry is not None:
         z = demo["position_m"][:, 2]
