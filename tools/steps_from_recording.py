@@ -2,11 +2,12 @@
 the tasks' steps grasp the way the recordings do, beside the object).
 
     .venv/bin/python tools/steps_from_recording.py [--task dynamic_grasp] [--from 2.5] [--to 8.5]
-        [--every 0.5] [--at object]
+        [--every 0.5] [--at object] [--place-from T --place-at NAME]
 
 Samples the recording's tool point every `--every` seconds between `--from` and `--to`, each
 relative to its object (the task's first role, sim/replay.py SCENES: x and y from the
-object's tag, z over the table it stands on) and its full orientation as yaw, tilt and roll
+object's tag, z over the table it stands on; with `--place-from`, from then on relative to the
+scene's second object, where the first is placed) and its full orientation as yaw, tilt and roll
 (sim/scene.py step_quat; fitted, the residual printed), and prints one step per sample: the
 speed that takes the demonstrator's minimum-jerk move there in the sample's time (a step that
 barely moves waits out the rest as hold), passed through without stopping but the first and
@@ -45,23 +46,28 @@ RAMP_UM_S = next(row[4] for row in params.TABLE if row[0] == "ramp_um_s")  # the
 
 
 def fit_angles(q_xyzw: np.ndarray) -> tuple[float, float, float, float]:
-    """(yaw, tilt, roll, residual) in degrees, tilt >= 0, with step_quat's meaning."""
-    from scipy.optimize import minimize
+    """(yaw, tilt, roll, residual) in degrees, tilt >= 0, with step_quat's meaning.
+
+    step_quat is Rz(yaw) Rx(-tilt) DOWN Rz(roll), and DOWN turns the z axis over, so
+    DOWN Rz(roll) = Rz(-roll) DOWN: the orientation times DOWN's inverse has the z-x-z Euler
+    angles (yaw, -tilt, -roll), exact but where the tilt is 0 and yaw and roll are one turn;
+    the residual is measured back through step_quat."""
     from scipy.spatial.transform import Rotation
 
     target = Rotation.from_quat(q_xyzw)
+    down = Rotation.from_quat(step_quat(SimpleNamespace(yaw_deg=0.0, tilt_deg=0.0, roll_deg=0.0)))
+    import warnings
 
-    def err(v: np.ndarray) -> float:
-        q = step_quat(SimpleNamespace(yaw_deg=v[0], tilt_deg=v[1], roll_deg=v[2]))
-        return float((Rotation.from_quat(q).inv() * target).magnitude())
-
-    starts = [(y, t, r) for y in range(-180, 180, 60) for t in (10, 40, 70) for r in (-120, 0, 120)]
-    best = min((minimize(err, np.array(s, dtype=float), method="Nelder-Mead") for s in starts), key=lambda r: r.fun)
-    yaw, tilt, roll = (float(v) for v in best.x)
+    with warnings.catch_warnings():  # a tilt of 0 (gimbal lock): the roll is taken as 0, exact
+        warnings.simplefilter("ignore", UserWarning)
+        a, b, c = (target * down.inv()).as_euler("ZXZ", degrees=True)
+    yaw, tilt, roll = float(a), float(-b), float(-c)
     if tilt < 0:  # the same orientation with the tilt the other way: yaw and roll half a turn on
         yaw, tilt, roll = yaw + 180.0, -tilt, roll + 180.0
-    wrap = lambda a: (a + 180.0) % 360.0 - 180.0  # noqa: E731
-    return wrap(yaw), tilt, wrap(roll), float(np.degrees(best.fun))
+    wrap = lambda v: (v + 180.0) % 360.0 - 180.0  # noqa: E731
+    yaw, roll = wrap(yaw), wrap(roll)
+    back = Rotation.from_quat(step_quat(SimpleNamespace(yaw_deg=yaw, tilt_deg=tilt, roll_deg=roll)))
+    return yaw, tilt, roll, float(np.degrees((back.inv() * target).magnitude()))
 
 
 def main() -> int:
@@ -72,42 +78,64 @@ def main() -> int:
     ap.add_argument("--every", type=float, default=0.5, help="seconds between samples")
     ap.add_argument("--at", default="object", help="the tag name the steps are relative to, in the task file")
     ap.add_argument(
+        "--place-from",
+        type=float,
+        default=None,
+        help="from this time on (s) the steps are relative to the scene's second object, where the first is placed (stack_two's small cup)",
+    )
+    ap.add_argument("--place-at", default=None, help="the second object's tag name in the task file (with --place-from)")
+    ap.add_argument(
         "--ramp-mm-s",
         type=float,
         default=RAMP_UM_S / 1000.0,
         help="the board's button rate (firmware/params.py ramp_um_s; the recordings other than dynamic_grasp wind at 19 mm/s)",
     )
     a = ap.parse_args()
+    if (a.place_from is None) != (a.place_at is None):
+        ap.error("--place-from and --place-at go together: the time the place begins and the tag it is relative to")
     if not os.path.isdir(SEED):
         print(f"no seed recordings at {SEED}: put ../shared beside the clone")
         return 2
     demo, kp = R.load(SEED, a.task)
     scene = R.SCENES[a.task]
     spec, table = R.world_of(scene, kp, R.IDENTIFIED)
-    role = next(o for o in scene.objects if o.name == scene.roles[0])
-    tag = next(np.array(k["position_m"], dtype=float) for k in kp["source_keypoints"] if k["tag_id"] == role.tag)
-    origin = np.array([tag[0], tag[1], table])
+    if a.place_from is not None and len(scene.roles) < 2:
+        print(f"--place-from: {a.task}'s scene has one object ({scene.roles[0]}), nothing to place it on")
+        return 2
+
+    def origin_of(name: str) -> np.ndarray:
+        role = next(o for o in scene.objects if o.name == name)
+        tag = next(np.array(k["position_m"], dtype=float) for k in kp["source_keypoints"] if k["tag_id"] == role.tag)
+        return np.array([tag[0], tag[1], table])
+
     pos = demo["position_m"]
     quat = demo["orientation_wxyz"][:, [1, 2, 3, 0]]
-    ticks = np.abs(demo["tendon_ticks"]).max(axis=1)
+    # the wind: every platform recording winds its servos to negative ticks and lets them out
+    # past zero after the release (stack_two to +1141 and +1269), so the wind is the further
+    # wound servo's negative ticks, not their size
+    ticks = (-demo["tendon_ticks"]).max(axis=1)
     ks = [int(round(t * R.RATE_HZ)) for t in np.arange(a.t0, a.t1 + 1e-9, a.every)]
     ks = [k for k in ks if k < len(pos)]
+    place = "" if a.place_from is None else f" --place-from {a.place_from:g} --place-at {a.place_at}"
+    then = "" if a.place_from is None else f", from {a.place_from:g} s to its {scene.roles[1]}"
     print(
-        f"# tools/steps_from_recording.py --task {a.task} --from {a.t0:g} --to {a.t1:g} --every {a.every:g}: the recording's "
-        f"tool point relative to its {role.name} (its base on the table), yaw/tilt/roll fitted"
+        f"# tools/steps_from_recording.py --task {a.task} --from {a.t0:g} --to {a.t1:g} --every {a.every:g}{place}: the recording's "
+        f"tool point relative to its {scene.roles[0]}{then} (their bases on the table), yaw/tilt/roll fitted"
     )
     print("steps = [")
     prev = None
     worst = 0.0
     wound = False
     wind_s = 0.0  # button time still owed to the recording's wind
+    unwind_s = 0.0  # and to its letting out (the release)
     ramp = a.ramp_mm_s / 1000.0
     for i, k in enumerate(ks):
         through = 0 < i < len(ks) - 1
-        off = pos[k] - origin
+        placing = a.place_from is not None and k / R.RATE_HZ >= a.place_from - 1e-9
+        off = pos[k] - origin_of(scene.roles[1] if placing else scene.roles[0])
         yaw, tilt, roll, res = fit_angles(quat[k])
         worst = max(worst, res)
-        fields = [f'at = "{a.at}"', f"offset = [{off[0]:.3f}, {off[1]:.3f}, {off[2]:.3f}]"]
+        fields = [f'at = "{a.place_at if placing else a.at}"', f"offset = [{off[0]:.3f}, {off[1]:.3f}, {off[2]:.3f}]"]
         if prev is None:
             fields.append("speed = 0.2")
         else:
@@ -123,17 +151,22 @@ def main() -> int:
             else:
                 fields.append(f"speed = {min(speed, MAX_SPEED):.3f}")
             grow = ticks[k] - ticks[prev]
+            # the cable the recording wound (or let out) over this step, at the board's button rate
+            cable_s = abs(grow) / R.TICKS_PER_REV * 2 * math.pi * R.IDENTIFIED.pulley_radius_m / ramp
             if grow > 50:
-                # the cable the recording wound over this step, at the board's button rate
-                wind_s += grow / R.TICKS_PER_REV * 2 * math.pi * R.IDENTIFIED.pulley_radius_m / ramp
+                wind_s += cable_s
                 if not wound:  # the first step that winds: where the arm meets the object
                     fields.append("contact = true")
                     wound = True
-            if wind_s > 0.25 * dt:  # held on until the recording's cable is in (to within a quarter step)
+            elif grow < -50:
+                unwind_s += cable_s
+            # held on until the recording's cable is in, or out (to within a quarter step)
+            if wind_s > 0.25 * dt:
                 fields.append("buttons = [0, 2]")
                 wind_s -= dt
-            elif grow < -50:
+            elif unwind_s > 0.25 * dt:
                 fields.append("buttons = [1, 3]")
+                unwind_s -= dt
         fields += [f"yaw_deg = {yaw:.1f}", f"tilt_deg = {tilt:.1f}", f"roll_deg = {roll:.1f}"]
         if through:
             fields.append("through = true")

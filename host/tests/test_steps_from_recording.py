@@ -1,0 +1,44 @@
+"""tools/steps_from_recording.py: a platform recording's grasp as a task's [[sim.steps]]
+(issue 34 item 4). The dynamic grasp's task file is its output, and a stacking recording's
+place is written relative to the cup it is placed on, its cables let out where the
+recording's servos let them out."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+TOOL = os.path.join(ROOT, "tools", "steps_from_recording.py")
+
+
+def _steps(*args: str) -> list[str]:
+    out = subprocess.run([sys.executable, TOOL, *args], capture_output=True, text=True, timeout=300, check=True).stdout
+    return [line.strip() for line in out.splitlines() if line.strip().startswith("{ at =")]
+
+
+def test_the_dynamic_grasps_steps_are_the_tools_output(seed_dir):
+    with open(os.path.join(ROOT, "host", "hybridctl", "tasks", "dynamic_grasp.toml")) as f:
+        text = f.read()
+    ours = [line.strip() for line in text.splitlines() if line.strip().startswith("{ at =")]
+    assert ours and _steps() == ours
+
+
+def test_a_stack_is_placed_relative_to_the_small_cup_and_let_go_where_the_recording_let_go(seed_dir):
+    steps = _steps(
+        "--task", "stack_two", "--from", "9", "--to", "48", "--every", "0.5",
+        "--at", "large_cup", "--place-from", "24", "--place-at", "small_cup",
+    )  # fmt: skip
+    at = [re.search(r'at = "(\w+)"', s).group(1) for s in steps]  # type: ignore[union-attr]
+    assert len(steps) == 79 and at == ["large_cup"] * 30 + ["small_cup"] * 49
+    wind = [i for i, s in enumerate(steps) if "buttons = [0, 2]" in s]
+    out = [i for i, s in enumerate(steps) if "buttons = [1, 3]" in s]
+    # stack_two winds from 10.5 s and lets its servos out from 33 s, past zero to +851 and
+    # +978 ticks after the release: that is letting out, not winding again
+    assert wind and out and max(wind) < 30 <= 48 < min(out), (wind, out)
+    contact = [i for i, s in enumerate(steps) if "contact = true" in s]
+    assert contact == [wind[0]]  # the first that winds: where the arm meets the cup
+    # 4 and 5 presses of 0.5 s at the board's 20 mm/s: the recording's 41 mm in, 48 mm out
+    assert (len(wind), len(out)) == (4, 5)
