@@ -380,6 +380,23 @@ def test_stacking_is_judged_by_where_the_large_cup_rests():
     assert not o.ok, o.reason
 
 
+def test_stacking_solid_cups_is_judged_alike():
+    """The replays' and the identified arm's cups are solid cylinders (sim/replay.py SCENES),
+    their body's origin at their middle: the same judge, from their bottoms and tops."""
+    from hybridctl.sim.outcomes import stacked
+
+    small = P.CylinderSpec("small", 0.6, 0.0, 0.073, 0.092, 0.15, ballast=0.85)
+    on = _world(small, P.CylinderSpec("large", 0.6, 0.01, 0.078, 0.079, 0.054, z=0.0925))
+    o = stacked(on, "large", "small")
+    assert o.ok and "rests on the small one (10 mm off its axis" in o.reason, o.reason
+    beside = _world(small, P.CylinderSpec("large", 0.72, 0.0, 0.078, 0.079, 0.054))
+    o = stacked(beside, "large", "small")
+    assert not o.ok and "on the table, 120 mm from the small cup's axis" in o.reason, o.reason
+    lying = _world(small, P.CylinderSpec("large", 0.75, 0.0, 0.078, 0.079, 0.054, lying=True))
+    o = stacked(lying, "large", "small")
+    assert not o.ok and "lying tilted 90 deg" in o.reason, o.reason
+
+
 def test_pulling_is_judged_by_the_cylinder_over_the_goal():
     from hybridctl.sim.outcomes import pulled
 

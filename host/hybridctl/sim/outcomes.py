@@ -56,14 +56,15 @@ def _mm(v: float) -> str:
 
 def stacked(w: PhysicsWorld, large: str, small: str, settle_s: float = 1.0) -> Outcome:
     """The large cup on the small one, upright and still `settle_s` after release (the
-    world is stepped that long here)."""
+    world is stepped that long here). The cups are open cups or, as the replays' and the
+    identified arm's stacking scene has them, solid cylinders (sim/replay.py SCENES)."""
     w.run(settle_s)
     lo, sm = _spec(w, large), _spec(w, small)
-    assert isinstance(lo, CupSpec) and isinstance(sm, CupSpec)
+    assert isinstance(lo, (CupSpec, CylinderSpec)) and isinstance(sm, (CupSpec, CylinderSpec))
     pl, ps = w.body_pos(large), w.body_pos(small)
     off = float(np.hypot(*(pl[:2] - ps[:2])))
-    rim = float(ps[2]) + sm.height_m
-    gap = float(pl[2]) - rim
+    rim = _bottom_z(w, small) + sm.height_m
+    gap = _bottom_z(w, large) - rim
     tilt = _tilt_deg(w, large)
     if _tilt_deg(w, small) > UPRIGHT_DEG:
         return Outcome(False, 0.0, f"the small cup fell over (tilted {_tilt_deg(w, small):.0f} deg)")
