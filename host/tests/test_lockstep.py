@@ -192,3 +192,51 @@ def test_the_dynamic_grasp_taught_as_the_platform_did_it_lifts_its_cylinder_on_t
     assert o.ok, o.reason
     assert ls.world.body_pos("object")[2] > 0.3, o.reason  # held high, not just off the table
     assert demo.tendon.min(axis=0).min() >= 0 and (demo.tendon.max(axis=0) > 0.03).all()  # both cables wound
+
+
+def _teach_watched(name: str):
+    """The task's demonstration taught in lockstep, and the lockstep it ran on."""
+    from hybridctl.sim.lockstep import teach
+
+    task = load(name)
+    seen: dict = {}
+    real = Lockstep.set_mode
+
+    def spy(self, mode):
+        seen["ls"] = self
+        return real(self, mode)
+
+    Lockstep.set_mode = spy  # type: ignore[method-assign]
+    try:
+        demo = teach(task, demo_scene(task))
+    finally:
+        Lockstep.set_mode = real  # type: ignore[method-assign]
+    return demo, seen["ls"]
+
+
+@pytest.fixture(scope="module")
+def stack_recorded():
+    return _teach_watched("stack_recorded")
+
+
+def test_the_stacking_taught_from_the_recording_lifts_the_large_cup_and_carries_it_to_the_small_one(stack_recorded):
+    """issue 34 item 4: the stacking task's [[sim.steps]] from the platform's own recording
+    (tools/steps_from_recording.py, placed relative to the small cup), on the identified arm:
+    the wrap beside the large cup lifts it 20 cm or more (the recording replayed: 248 mm) and the carry brings it over the small
+    one, within 2 cm of its axis."""
+    demo, ls = stack_recorded
+    w = ls.world
+    assert ls.watch.lifted_max["large_cup"] > 0.2, ls.watch.lifted_max
+    small = w.body_pos("small_cup")[:2]
+    path = np.array(ls.watch.path["large_cup"])
+    assert np.hypot(*(path[:, 1:] - small).T).min() < 0.02
+    assert (demo.tendon.max(axis=0) > 0.03).all() and demo.tendon[-1].max() <= 0.0  # wound, then let out
+
+
+@pytest.mark.xfail(
+    strict=True, reason="the set-down: the cup stands on the small one, and the retreat knocks it off (docs/physics.md)"
+)
+def test_the_stacking_taught_from_the_recording_leaves_the_large_cup_on_the_small_one(stack_recorded):
+    _demo, ls = stack_recorded
+    o = ls.outcome()
+    assert o.ok, o.reason
