@@ -113,6 +113,11 @@ def demo(
                 f"  recorded {tr.samples} samples ({tr.duration_s:.1f} s), {tr.camera_frames} camera frames, {len(tr.contacts)} contacts: {demo_path}"
             )
             echo(f"  {tr.loop.line()}")
+            if tr.verdict is not None:  # the physics rig: what the demonstration itself did to the objects
+                v = tr.verdict
+                echo(
+                    f"  the demonstration, judged by the physics: {'success' if v['ok'] else 'failure'} (score {v['score']:g}): {v['reason']}"
+                )
             d = read_demo(demo_path)
             if plots:
                 plot_recording(demo_path, os.path.join(out_dir, f"{task.name}-demo.png"))

@@ -42,6 +42,7 @@ class TeachResult:
     camera_frames: int
     events: list[str]
     first_pose_us: float = 0.0
+    verdict: dict | None = None  # a simulated world's judge on what the demonstration did, where the rig has one
 
 
 class _ChordWatch:
@@ -138,6 +139,13 @@ def teach(
         except (BoardError, LinkLost):
             pass
         rep = loop.report()
+        verdict = None
+        try:  # a simulated world's judge, on what the demonstration did (the physics rig's)
+            verdict = rig.judge_now()
+        except Exception as e:  # noqa: BLE001 - the recording is finalised whatever the judge does
+            events.append(f"the simulated world's judge failed: {e}")
+        if verdict is not None:
+            rec.event(clock.ns(now_us()), source="sim", event="outcome", **verdict)
         rec.metadata("teach", {"samples": samples, "loop": rep.line(), "camera_frames": cam.frames if cam else 0})
         rec.close()
     return TeachResult(
@@ -151,6 +159,7 @@ def teach(
         cam.frames if cam else 0,
         events,
         first_pose_us,
+        verdict,
     )
 
 

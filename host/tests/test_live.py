@@ -106,6 +106,11 @@ def test_a_live_physics_demo_is_seen_by_a_client_and_a_stalled_one_changes_nothi
     assert "ground_truth" in rec.metadata, sorted(rec.metadata)
     outcomes = [e for _t, e in rec.events if e.get("event") == "outcome" and e.get("source") == "sim"]
     assert len(outcomes) == 1 and outcomes[0]["ok"] == row.ok and outcomes[0]["reason"] in row.outcome, outcomes
+    # and so does the demonstration's: what the teach did to the objects, from its recording alone
+    taught = read_recording(str(tmp_path / "dynamic_grasp-demo.mcap"))
+    outcomes = [e for _t, e in taught.events if e.get("event") == "outcome" and e.get("source") == "sim"]
+    assert len(outcomes) == 1 and outcomes[0]["ok"] and "held" in outcomes[0]["reason"], outcomes
+    assert any(t.startswith("/sim/objects/") for t in taught.series), sorted(taught.series)
 
     fast = clients[0]
     assert fast.info.get("name") == "hybridctl"
