@@ -13,7 +13,7 @@ speed that takes the demonstrator's minimum-jerk move there in the sample's time
 barely moves waits out the rest as hold), passed through without stopping but the first and
 the last (and a hold), the first that winds its cables a contact (the paper: the arm meets
 the object, then wraps it), and the buttons that wind both cables from where the recording's
-servos wind (its ticks grow by more than 50 between samples) for as long as the board's
+servos wind (its ticks grow faster than 100 a second between samples) for as long as the board's
 button rate (`--ramp-mm-s`) takes to wind as much cable through the identified pulley, or
 let them out where they unwind. Reads ../shared/data/seed_experiments beside the clone; says so and exits
 if absent.
@@ -42,6 +42,7 @@ SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
 DURATION = 1.875  # the demonstrator's move takes distance / speed x this (sim/demonstrator.py)
 MIN_SPEED = 0.01  # the steps' bounds (task.py)
 MAX_SPEED = 1.0
+WIND_TICKS_S = 100.0  # ticks a second: a servo turning slower than this is read as standing (50 between 0.5 s samples)
 RAMP_UM_S = next(row[4] for row in params.TABLE if row[0] == "ramp_um_s")  # the board's default button rate
 
 
@@ -153,12 +154,13 @@ def main() -> int:
             grow = ticks[k] - ticks[prev]
             # the cable the recording wound (or let out) over this step, at the board's button rate
             cable_s = abs(grow) / R.TICKS_PER_REV * 2 * math.pi * R.IDENTIFIED.pulley_radius_m / ramp
-            if grow > 50:
+            moving = WIND_TICKS_S * dt  # a servo that turns slower than this stands (its readings jitter)
+            if grow > moving:
                 wind_s += cable_s
                 if not wound:  # the first step that winds: where the arm meets the object
                     fields.append("contact = true")
                     wound = True
-            elif grow < -50:
+            elif grow < -moving:
                 unwind_s += cable_s
             # held on until the recording's cable is in, or out (to within a quarter step)
             if wind_s > 0.25 * dt:

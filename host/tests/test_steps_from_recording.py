@@ -42,3 +42,12 @@ def test_a_stack_is_placed_relative_to_the_small_cup_and_let_go_where_the_record
     assert contact == [wind[0]]  # the first that winds: where the arm meets the cup
     # 4 and 5 presses of 0.5 s at the board's 20 mm/s: the recording's 41 mm in, 48 mm out
     assert (len(wind), len(out)) == (4, 5)
+
+
+def test_the_wind_is_the_same_cable_however_finely_the_recording_is_sampled(seed_dir):
+    """A servo winding at the recording's 400 ticks a second turns 40 between samples 0.1 s
+    apart: it is winding, not standing (the threshold is a rate, not a step)."""
+    for every in (0.5, 0.25, 0.1):
+        steps = _steps("--task", "stack_two", "--from", "9", "--to", "48", "--every", str(every), "--at", "large_cup")
+        pressed = every * sum("buttons = [0, 2]" in s for s in steps)
+        assert 1.9 <= pressed <= 2.3, (every, pressed)  # about 2 s of the board's 20 mm/s: the recording's 41 mm
