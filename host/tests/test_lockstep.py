@@ -170,23 +170,8 @@ def test_the_dynamic_grasp_taught_as_the_platform_did_it_lifts_its_cylinder_on_t
     (tools/steps_from_recording.py), on the arm identified from the recordings and servos as
     the platform ran them; taught in lockstep, the sweep wraps the 7 cm, 150 g cylinder on the
     move and the demonstration ends with it held in the air (the rig's judge)."""
-    from hybridctl.sim.lockstep import Lockstep, teach
-
-    task = load("dynamic_grasp")
-    assert task.sim_arm == "identified"
-    seen: dict = {}
-    real = Lockstep.set_mode
-
-    def spy(self, mode):
-        seen["ls"] = self
-        return real(self, mode)
-
-    Lockstep.set_mode = spy  # type: ignore[method-assign]
-    try:
-        demo = teach(task, demo_scene(task))
-    finally:
-        Lockstep.set_mode = real  # type: ignore[method-assign]
-    ls = seen["ls"]
+    assert load("dynamic_grasp").sim_arm == "identified"
+    demo, ls = _teach_watched("dynamic_grasp")
     assert ls.get_param("output") == 1 and ls.get_param("out_limit") == 100  # current, the authors' limit
     o = ls.outcome()
     assert o.ok, o.reason
