@@ -514,6 +514,41 @@ EIGHTEENTH_STUDY = {
     "stack_two.large_kg": 0.0535799,
 }
 
+# The nineteenth study's best (`--trials 200 --startup 30 --seed 0 --calibrate
+# push_red,push_red@target_8,stack_two,stack_two@target_3,dynamic_grasp --validate heat_map_skill
+# --base eighteenth --free` all 23, 2026-12-24: #187 of 200 in 1943 s, objective 0.0652; the
+# eighteenth's values 0.1573 there). stack_two@target_3 by a rule: the trial whose tags moved
+# furthest among the ten that keep the cups on their sides (push_red's rule picks target_23,
+# where the cups swap and no arm can grasp). The transported trials' scenes with the
+# demonstration's heights (replay.world_of). Adopted: every calibration replay does what the
+# platform did; 35 of the 55 replays as the platform's (the eighteenth's 29), stack_two's cup
+# stacked in six of the ten trials that keep the cups on their sides
+NINETEENTH_STUDY = {
+    "e_pa": 52300,
+    "spine_d_m": 0.00342694,
+    "spine_tip_d_m": 0.00162317,
+    "spine_end": 0.946137,
+    "liners": 2,
+    "guides": 2,
+    "guide_fill": 0.685067,
+    "guide_radius": 0.581371,
+    "channel_offset": 0.840245,
+    "channel_taper": 0.82105,
+    "ventral_deg": 213.44,
+    "twist_base_deg": 156.775,
+    "twist_cross": 0.253133,
+    "twist_span": 0.715134,
+    "twist_hand": 1,
+    "case_m": 0.125197,
+    "pulley_radius_m": 0.00554711,
+    "channel_mu": 0.0269594,
+    "rubber_friction": 0.644403,
+    "stack_two.table_z": -0.0463246,
+    "stack_two.large_d": 0.0777376,
+    "stack_two.small_d": 0.0736137,
+    "stack_two.large_kg": 0.0606516,
+}
+
 BASES = {
     "first": FIRST_STUDY,
     "second": SECOND_STUDY,
@@ -525,6 +560,7 @@ BASES = {
     "fourteenth": FOURTEENTH_STUDY,
     "sixteenth": SIXTEENTH_STUDY,
     "eighteenth": EIGHTEENTH_STUDY,
+    "nineteenth": NINETEENTH_STUDY,
 }
 
 

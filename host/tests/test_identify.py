@@ -64,8 +64,8 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
     values = tool.identified_values()
     names = {p[0] for p in tool.PARAMETERS}
     assert set(values) == names and set(tool.THIRD_STUDY) == set(tool.FIFTH_STUDY) == set(tool.EIGHTH_STUDY) == names
-    assert set(tool.NINTH_STUDY) == set(tool.EIGHTEENTH_STUDY) == names
-    assert values == tool.EIGHTEENTH_STUDY  # the code holds the eighteenth study's best
+    assert set(tool.NINTH_STUDY) == set(tool.EIGHTEENTH_STUDY) == set(tool.NINETEENTH_STUDY) == names
+    assert values == tool.NINETEENTH_STUDY  # the code holds the nineteenth study's best
     assert set(tool.FIRST_STUDY) == set(tool.SECOND_STUDY) == names - {"guide_radius"}  # added with the third
     for name, lo, hi, kind, _src in tool.PARAMETERS:
         if kind == "hand":

@@ -59,7 +59,7 @@ def test_a_replay_follows_its_recording_and_reports_every_object(seed_dir, tmp_p
 
 
 def test_the_identified_arm_pulls_as_push_red_did_stacks_as_stack_two_did_and_lifts_dynamic_grasps(seed_dir):
-    # the eighteenth study's arm (docs/physics.md, "The friction that held"), on its calibration
+    # the nineteenth study's arm (docs/physics.md, "The stacking taught from the recording"), on its calibration
     # replays, each doing what the platform's recording did: the pull onto its goal (the
     # demonstration and its trial furthest from it); stack_two's large cup lifted, carried and
     # left standing on the small one; and dynamic_grasp's 7 cm, 150 g cylinder (its mass low)
@@ -416,8 +416,8 @@ def test_the_identified_arm_lifts_carries_and_holds_a_cylinder_and_a_heavy_one_l
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 34 item 5's 20 deg: the eighteenth study's arm holds the 150 g cylinder through the carry and the "
-    "hold at 24 deg at most (the ninth's, on the same friction, at 14; docs/physics.md, 'The friction that held'); "
+    reason="issue 34 item 5's 20 deg: the nineteenth study's arm holds the 150 g cylinder through the carry and the "
+    "hold at 22 deg at most (the eighteenth's 24, the ninth's 14; docs/physics.md, 'The stacking taught from the recording'); "
     "strict, so that the arm that meets it says so",
 )
 def test_the_identified_arm_holds_the_cylinder_within_20_deg_of_upright(seed_dir):

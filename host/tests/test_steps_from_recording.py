@@ -5,6 +5,7 @@ recording's servos let them out."""
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import subprocess
@@ -40,14 +41,22 @@ def test_a_stack_is_placed_relative_to_the_small_cup_and_let_go_where_the_record
     assert wind and out and max(wind) < 30 <= 48 < min(out), (wind, out)
     contact = [i for i, s in enumerate(steps) if "contact = true" in s]
     assert contact == [wind[0]]  # the first that winds: where the arm meets the cup
-    # 4 and 5 presses of 0.5 s at the board's 20 mm/s: the recording's 41 mm in, 48 mm out
-    assert (len(wind), len(out)) == (4, 5)
+    # presses of 0.5 s at the board's 20 mm/s, through the identified pulley: the recording's
+    # 5391 ticks in, and out to -851 (6242 ticks), each to within a press
+    from hybridctl.sim import replay as R
+
+    per_press = 0.5 * 0.02 / (2 * math.pi * R.IDENTIFIED.pulley_radius_m) * R.TICKS_PER_REV
+    assert abs(len(wind) - 5391 / per_press) <= 1 and abs(len(out) - 6242 / per_press) <= 1, (len(wind), len(out))
 
 
 def test_the_wind_is_the_same_cable_however_finely_the_recording_is_sampled(seed_dir):
     """A servo winding at the recording's 400 ticks a second turns 40 between samples 0.1 s
     apart: it is winding, not standing (the threshold is a rate, not a step)."""
+    from hybridctl.sim import replay as R
+
+    # the recording's 5391 ticks of cable through the identified pulley, at the board's 20 mm/s
+    want = 5391 / R.TICKS_PER_REV * 2 * math.pi * R.IDENTIFIED.pulley_radius_m / 0.02
     for every in (0.5, 0.25, 0.1):
         steps = _steps("--task", "stack_two", "--from", "9", "--to", "48", "--every", str(every), "--at", "large_cup")
         pressed = every * sum("buttons = [0, 2]" in s for s in steps)
-        assert 1.9 <= pressed <= 2.3, (every, pressed)  # about 2 s of the board's 20 mm/s: the recording's 41 mm
+        assert abs(pressed - want) <= max(every, 0.1 * want), (every, pressed, want)  # to within a press, or a tenth

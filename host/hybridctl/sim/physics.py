@@ -90,12 +90,12 @@ wall of boxes, flat goal markers, two walls with an opening between them; sim/ou
 criteria. sim/coupling.py puts the real firmware's simulated servos on the tendons.
 
 The arm identified from the platform's own recordings (issue 34) is IDENTIFIED_ARM below: a
-resin core along 85 % of its length, tapering from 5.4 to 2.6 mm, five guides at the tip (its
-last four hinges stop at 28-41 deg), the channels between the skin's taper and the axis, the
-cables with a capstan friction of 0.11 in them, the bending cable on the flange's -x side, a
-14.3 cm case. It pulls as the recordings did, and it lifts dynamic_grasp's cylinder, holds it
-and sets it down, both cables at their servos' stall (75-80 N) as the real ones were at their
-current limit; stack_two's cup it wraps and leaves on the table, the wrap loose. What was tried, measured
+resin core along 95 % of its length, tapering from 3.4 to 1.6 mm, two guides, the channels
+between the skin's taper and the axis, the cables with a capstan friction of 0.027 in them, a
+12.5 cm case. It pulls as the recordings did, lifts dynamic_grasp's cylinder and sets it
+down, and stacks stack_two's cup on the small one (in its demonstration and six of the ten
+trials that keep the cups on their sides); a cup carried to the small one is often set down
+past its rim and goes over. What was tried, measured
 and is next, with the dated history of this model: docs/physics.md.
 """
 
@@ -290,40 +290,41 @@ class SoftArmSpec:
 
 # The arm identified from the platform's own recordings (issue 34; docs/physics.md,
 # "Identifying the arm"), in studies recorded in BENCHMARKS.md (tools/identify_arm.py
-# FIRST_STUDY ... EIGHTEENTH_STUDY). Every value here is the eighteenth's (2026-12-24: #152 of
-# 200, objective 0.0680): `--calibrate push_red,push_red@target_8,stack_two,dynamic_grasp
-# --validate heat_map_skill --base sixteenth --free` all 23, on friction that does not creep
-# below its limit (IMPRATIO) and a score that also grades where stack_two's cup was as the
-# recording let it go. The studies before it (the ninth's arm was this one until then) ran on
-# creeping friction, which let a gripped cup slide out within seconds. It pulls as push_red
-# did, its demonstration and 14 of its 15 trials; lifts dynamic_grasp's 7 cm, 150 g cylinder
-# 39-41 cm at 16-25 deg and sets it down, in all eleven; stacks stack_two's cup on the small
-# one in its demonstration and two of its trials (15 more carried there upright and knocked
-# over as the cables let go); and places heat_map_skill's pick on its goal: 30 of the 55. A
-# knife's edge still: twelve of its parameters break a calibration replay at a 2 % move. Its
-# twisting cable runs from 170 deg round the arm at the flange and spirals over 81 % of the
-# length from a fifth of the way: platform.md's "reverses direction roughly a quarter of the
-# way along" read as the spiral. The studies' values to six digits; the replay's other
-# unknowns (the pulley's radius, the cables' friction in their channels, the rubber's on
-# plastic, stack_two's cups) are in sim/replay.py's IDENTIFIED.
+# FIRST_STUDY ... NINETEENTH_STUDY). Every value here is the nineteenth's (2026-12-24: #187 of
+# 200, objective 0.0652): `--calibrate push_red,push_red@target_8,stack_two,stack_two@target_3,
+# dynamic_grasp --validate heat_map_skill --base eighteenth --free` all 23, on friction that
+# does not creep below its limit (IMPRATIO), a score that grades where stack_two's cup was as
+# the recording let it go, and transported scenes with the demonstration's heights. It pulls
+# as push_red did, its demonstration and all 15 trials; lifts dynamic_grasp's 7 cm, 150 g
+# cylinder 41 cm at 21-23 deg and sets it down, in all eleven; stacks stack_two's cup on the
+# small one in its demonstration and six of the ten trials that keep the cups on their sides
+# (carried at 30-34 deg; where the cups swap sides, sixteen trials, the map's Jacobian turns
+# the tool away and it lifts one, 11 cm); and places
+# heat_map_skill's pick on its goal: 35 of the 55. Its margins were not measured (the
+# eighteenth's: twelve parameters broke a calibration replay at a 2 % move). Its twisting
+# cable runs from 157 deg round the arm at the flange and spirals over 72 % of the length:
+# platform.md's "reverses direction roughly a quarter of the way along" read as the spiral.
+# The studies' values to six digits; the replay's other unknowns (the pulley's radius, the
+# cables' friction in their channels, the rubber's on plastic, stack_two's cups) are in
+# sim/replay.py's IDENTIFIED.
 IDENTIFIED_ARM = SoftArmSpec(
-    e_pa=55273.2,
-    spine_d_m=0.00369094,
-    spine_tip_d_m=0.00173882,
-    spine_end=0.969046,
+    e_pa=52300,
+    spine_d_m=0.00342694,
+    spine_tip_d_m=0.00162317,
+    spine_end=0.946137,
     liners=2,
-    guides=4,
-    guide_fill=0.700978,
-    guide_radius=0.612899,
-    channel_offset=0.79742,
-    channel_taper=0.784121,
+    guides=2,
+    guide_fill=0.685067,
+    guide_radius=0.581371,
+    channel_offset=0.840245,
+    channel_taper=0.82105,
     routing="paper",
-    ventral_deg=233.472,
-    twist_base_deg=169.775,
-    twist_cross=0.212019,
-    twist_span=0.805915,
+    ventral_deg=213.44,
+    twist_base_deg=156.775,
+    twist_cross=0.253133,
+    twist_span=0.715134,
     twist_hand=1,
-    case_m=0.138267,
+    case_m=0.125197,
 )
 
 

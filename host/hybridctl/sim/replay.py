@@ -130,14 +130,14 @@ class Params:
 # replay's defaults
 IDENTIFIED = Params(
     arm=IDENTIFIED_ARM,
-    channel_mu=0.00449329,
-    pulley_radius_m=0.00500597,
-    rubber_friction=0.706602,
+    channel_mu=0.0269594,
+    pulley_radius_m=0.00554711,
+    rubber_friction=0.644403,
     scene={
-        "stack_two.table_z": -0.051267,
-        "stack_two.large_d": 0.0783095,
-        "stack_two.small_d": 0.0731807,
-        "stack_two.large_kg": 0.0535799,
+        "stack_two.table_z": -0.0463246,
+        "stack_two.large_d": 0.0777376,
+        "stack_two.small_d": 0.0736137,
+        "stack_two.large_kg": 0.0606516,
     },
 )
 # issue 15's arm, the physics rig's for the tasks whose steps lay it on the table ([sim] arm)
