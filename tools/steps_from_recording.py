@@ -2,7 +2,7 @@
 the tasks' steps grasp the way the recordings do, beside the object).
 
     .venv/bin/python tools/steps_from_recording.py [--task dynamic_grasp] [--from 2.5] [--to 8.5]
-        [--every 0.5] [--at object] [--place-from T --place-at NAME]
+        [--every 0.1] [--at object] [--place-from T --place-at NAME]
 
 Samples the recording's tool point every `--every` seconds between `--from` and `--to`, each
 relative to its object (the task's first role, sim/replay.py SCENES: x and y from the
@@ -36,10 +36,9 @@ sys.path.insert(0, ROOT)
 
 from firmware import params  # noqa: E402
 from hybridctl.sim import replay as R  # noqa: E402
-from hybridctl.sim.scene import step_quat  # noqa: E402
+from hybridctl.sim.scene import MIN_STEP_S, STEP_DURATION, step_quat  # noqa: E402
 
 SEED = os.path.join(os.path.dirname(ROOT), "shared", "data", "seed_experiments")
-DURATION = 1.875  # the demonstrator's move takes distance / speed x this (sim/demonstrator.py)
 MIN_SPEED = 0.01  # the steps' bounds (task.py)
 MAX_SPEED = 1.0
 WIND_TICKS_S = 100.0  # ticks a second: a servo turning slower than this is read as standing (50 between 0.5 s samples)
@@ -76,7 +75,13 @@ def main() -> int:
     ap.add_argument("--task", default="dynamic_grasp", choices=sorted(R.SCENES))
     ap.add_argument("--from", dest="t0", type=float, default=2.5, help="the first sample (s of the recording)")
     ap.add_argument("--to", dest="t1", type=float, default=8.5, help="the last sample (s)")
-    ap.add_argument("--every", type=float, default=0.5, help="seconds between samples")
+    ap.add_argument(
+        "--every",
+        type=float,
+        default=MIN_STEP_S,
+        help="seconds between samples; default the demonstrator's shortest move (sim/scene.py MIN_STEP_S): the "
+        "recording as closely as the demonstrator follows it",
+    )
     ap.add_argument("--at", default="object", help="the tag name the steps are relative to, in the task file")
     ap.add_argument(
         "--place-from",
@@ -94,6 +99,11 @@ def main() -> int:
     a = ap.parse_args()
     if (a.place_from is None) != (a.place_at is None):
         ap.error("--place-from and --place-at go together: the time the place begins and the tag it is relative to")
+    if a.every < MIN_STEP_S - 1e-9:
+        ap.error(
+            f"--every {a.every:g}: the demonstrator's moves take at least {MIN_STEP_S:g} s (sim/scene.py MIN_STEP_S), so "
+            f"shorter samples would run slower than the recording; give --every {MIN_STEP_S:g} or more"
+        )
     if not os.path.isdir(SEED):
         print(f"no seed recordings at {SEED}: put ../shared beside the clone")
         return 2
@@ -125,6 +135,7 @@ def main() -> int:
     )
     print("steps = [")
     prev = None
+    prev_at = np.zeros(3)
     worst = 0.0
     wound = False
     wind_s = 0.0  # button time still owed to the recording's wind
@@ -133,7 +144,9 @@ def main() -> int:
     for i, k in enumerate(ks):
         through = 0 < i < len(ks) - 1
         placing = a.place_from is not None and k / R.RATE_HZ >= a.place_from - 1e-9
-        off = pos[k] - origin_of(scene.roles[1] if placing else scene.roles[0])
+        origin = origin_of(scene.roles[1] if placing else scene.roles[0])
+        off = np.round(pos[k] - origin, 3)  # as printed: the point the demonstrator moves to
+        here = origin + off
         yaw, tilt, roll, res = fit_angles(quat[k])
         worst = max(worst, res)
         fields = [f'at = "{a.place_at if placing else a.at}"', f"offset = [{off[0]:.3f}, {off[1]:.3f}, {off[2]:.3f}]"]
@@ -141,16 +154,20 @@ def main() -> int:
             fields.append("speed = 0.2")
         else:
             dt = (k - prev) / R.RATE_HZ
-            dist = float(np.linalg.norm(pos[k] - pos[prev]))
-            speed = dist * DURATION / dt
+            # the move between the points as printed: at short samples the millimetre's rounding
+            # is of the order of the move, and the recording's own distance would stretch the time
+            dist = float(np.linalg.norm(here - prev_at))
+            speed = dist * STEP_DURATION / dt
             if speed < MIN_SPEED:
                 fields.append(f"speed = {MIN_SPEED}")
-                rest = dt - dist * DURATION / MIN_SPEED
+                # the move takes at least MIN_STEP_S however short (sim/scene.py step_duration):
+                # the hold is what is left of the sample's time after it
+                rest = dt - max(dist * STEP_DURATION / MIN_SPEED, MIN_STEP_S)
                 if rest > 0.05:
                     fields.append(f"hold_s = {rest:.2f}")
                     through = False
             else:
-                fields.append(f"speed = {min(speed, MAX_SPEED):.3f}")
+                fields.append(f"speed = {min(speed, MAX_SPEED):.4f}")
             grow = ticks[k] - ticks[prev]
             # the cable the recording wound (or let out) over this step, at the board's button rate
             cable_s = abs(grow) / R.TICKS_PER_REV * 2 * math.pi * R.IDENTIFIED.pulley_radius_m / ramp
@@ -173,7 +190,7 @@ def main() -> int:
         if through:
             fields.append("through = true")
         print("  { " + ", ".join(fields) + " },")
-        prev = k
+        prev, prev_at = k, here
     print("]")
     print(f"# the fitted orientations within {worst:.2f} deg of the recording's")
     return 0

@@ -60,3 +60,29 @@ def test_the_wind_is_the_same_cable_however_finely_the_recording_is_sampled(seed
         steps = _steps("--task", "stack_two", "--from", "9", "--to", "48", "--every", str(every), "--at", "large_cup")
         pressed = every * sum("buttons = [0, 2]" in s for s in steps)
         assert abs(pressed - want) <= max(every, 0.1 * want), (every, pressed, want)  # to within a press, or a tenth
+
+
+def test_the_steps_take_the_recordings_time_however_finely_it_is_sampled(seed_dir, tmp_path):
+    """The demonstrator's moves (sim/scene.py step_duration, at least MIN_STEP_S each) and
+    holds between the first step and the last take the recording's 39 s, to within 1 %: at
+    0.1 s samples the moves are a millimetre or two, the size of the offsets' rounding, and a
+    speed from the recording's own distance (or a hold that forgot the shortest move) made
+    the demonstration 4-7 s slower than the recording, its winding out of step with its path."""
+    from hybridctl.sim.scene import demo_scene, step_duration, step_target
+    from hybridctl.task import load
+
+    with open(os.path.join(ROOT, "host", "hybridctl", "tasks", "stack_recorded.toml")) as f:
+        head = f.read().split("# tools/steps_from_recording.py")[0]
+    for every in (0.5, 0.2, 0.1):
+        out = subprocess.run(
+            [sys.executable, TOOL, "--task", "stack_two", "--from", "9", "--to", "48", "--every", str(every),
+             "--at", "large_cup", "--place-from", "24", "--place-at", "small_cup"],
+            capture_output=True, text=True, timeout=300, check=True,
+        ).stdout  # fmt: skip
+        path = tmp_path / f"stack_{every}.toml"
+        path.write_text(head + out)
+        task = load(str(path))
+        scene = demo_scene(task)
+        pts = [step_target(task, scene, st) for st in task.sim_steps]
+        took = sum(step_duration(pts[i - 1], pts[i], st.speed) + (st.hold_s or 0) for i, st in enumerate(task.sim_steps) if i)
+        assert abs(took - 39.0) < 0.39, (every, took)

@@ -109,7 +109,9 @@ class VirtualDemonstrator:
                 # a step passed through starts where the last one ended, on its clock: no wait
                 t_end = self._move(p, goal, st.speed, q, q_goal, t0=t_next, v0=v, v1=vel[i])
                 p, q, v = goal, q_goal, vel[i]
-                t_next = t_end if np.any(v) else None
+                # on the clock through a step passed through, also where the hand is still there
+                # for an instant (its points before and after the same, at 0.1 s samples)
+                t_next = t_end if st.through else None
                 if st.contact:
                     # the arm lags the hand by ~30 ms: it is there 50 ms after the hand (a hand
                     # passing through does not wait for it)
