@@ -182,6 +182,21 @@ def test_the_dynamic_grasp_taught_as_the_platform_did_it_lifts_its_cylinder_on_t
     assert demo.tendon.min(axis=0).min() >= 0 and (demo.tendon.max(axis=0) > 0.03).all()  # both cables wound
 
 
+def test_the_pick_and_place_taught_as_the_platform_did_it_places_its_cylinder_on_the_goal():
+    """issue 34 item 4: the payload test's pick-and-place from the platform's own recording
+    (seed data heat_map_skill, tools/steps_from_recording.py, placed relative to the goal), on
+    the identified arm: taught in lockstep, the wrap beside the 7 cm, 150 g cylinder lifts it
+    over 25 cm (the recording replayed: 316 mm), carries it to the goal and lets it down there,
+    standing on it (the payload protocol's judge: score 1)."""
+    task = load("pick_place")
+    assert task.sim_arm == "identified"
+    demo, ls = _teach_watched("pick_place")
+    o = ls.outcome()
+    assert o.ok and o.score == 1.0, o.reason
+    assert ls.watch.lifted_max["object"] > 0.25, ls.watch.lifted_max
+    assert (demo.tendon.max(axis=0) > 0.03).all() and demo.tendon[-1].max() < 0.01  # wound, then let out
+
+
 def _teach_watched(name: str):
     """The task's demonstration taught in lockstep, and the lockstep it ran on."""
     from hybridctl.sim.lockstep import teach
