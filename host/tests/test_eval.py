@@ -182,9 +182,9 @@ def test_the_seed_protocol_runs_the_platforms_recordings_to_their_targets(seed_d
     # the table per trial and variant
     text = ev.table([rec, refused])
     assert "the platform's recordings, per trial" in text
-    assert re.search(r"push_red\s+target_1\s+fail \d+\.\d", text) and re.search(r"dynamic_grasp\s+target_0\s+refused -", text), (
-        text
-    )
+    # pulled onto the goal, as on the platform: the pull task runs on the identified arm
+    assert rec["success"], rec["reason"]
+    assert re.search(r"push_red\s+target_1\s+ok \d+\.\d", text) and re.search(r"dynamic_grasp\s+target_0\s+refused -", text), text
 
 
 def test_the_local_ray_instances_workers_run_at_normal_priority(monkeypatch):

@@ -100,10 +100,11 @@ def test_the_plan_sampler_slerps_as_the_geometry_module_does():
 
 
 def test_a_step_tilts_the_tool_and_the_demonstration_records_it():
-    """A demonstrator step's tilt_deg and yaw_deg (the pulling task lays the soft arm on the
-    table): at tilt 90 and yaw 0 the tool's z, along the arm, points at -y and its x (the
-    tendons' side, the way the arm curls) stays at +x; yaw turns both about the vertical.
-    The lockstep teach turns the tool on the step's minimum-jerk profile and records it."""
+    """A demonstrator step's tilt_deg and yaw_deg: at tilt 90 and yaw 0 the tool's z, along
+    the arm, points at -y and its x (the tendons' side, the way the arm curls) stays at +x;
+    yaw turns both about the vertical. The lockstep teach turns the tool on the step's
+    minimum-jerk profile and records it: the pulling task's hook-in (the platform's recording,
+    the tool tilted 67 deg beside the cylinder) is where its step put it."""
     from types import SimpleNamespace
 
     from hybridctl.geometry import quat_to_matrix
@@ -118,10 +119,12 @@ def test_a_step_tilts_the_tool_and_the_demonstration_records_it():
 
     task = load("pull")
     demo = teach(task, demo_scene(task))
-    hook = demo.meta["contacts"][0][0]  # the arm laid beside the object
+    hook = demo.meta["contacts"][0][0]  # the arm beside the object, winding
     i = int(np.searchsorted(demo.t, hook))
-    z = quat_to_matrix(demo.quat[i])[:, 2]
-    assert np.degrees(np.arccos(-z[2])) == pytest.approx(90.0, abs=3.0) and z[1] < -0.99
+    st = next(s for s in task.sim_steps if s.contact)
+    z, want = quat_to_matrix(demo.quat[i])[:, 2], quat_to_matrix(step_quat(st))[:, 2]
+    assert np.degrees(np.arccos(np.clip(z @ want, -1, 1))) < 3.0
+    assert np.degrees(np.arccos(-z[2])) == pytest.approx(st.tilt_deg, abs=3.0) and st.tilt_deg > 45
     assert np.degrees(np.arccos(-quat_to_matrix(demo.quat[0])[2, 2])) < 3.0  # it starts pointing down
 
 
