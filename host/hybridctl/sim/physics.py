@@ -300,8 +300,9 @@ class SoftArmSpec:
 # small one in its demonstration and six of the ten trials that keep the cups on their sides
 # (carried at 30-34 deg; where the cups swap sides, sixteen trials, the map's Jacobian turns
 # the tool away and it lifts one, 11 cm); and places
-# heat_map_skill's pick on its goal: 35 of the 55. Its margins were not measured (the
-# eighteenth's: twelve parameters broke a calibration replay at a 2 % move). Its twisting
+# heat_map_skill's pick on its goal: 35 of the 55. Its margins: three parameters break a
+# calibration replay at a 2 % move (the eighteenth's twelve), the rest hold 2-10 %, four 40 %
+# one way (docs/physics.md). Its twisting
 # cable runs from 157 deg round the arm at the flange and spirals over 72 % of the length:
 # platform.md's "reverses direction roughly a quarter of the way along" read as the spiral.
 # The studies' values to six digits; the replay's other unknowns (the pulley's radius, the
