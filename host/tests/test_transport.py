@@ -537,10 +537,12 @@ def test_a_pass_through_a_singular_configuration_at_speed_is_refused():
 def test_preflight_judges_the_motion_not_the_corners_of_a_resampled_recording(seed_dir):
     # stack_two, recorded at 20 Hz and run at 50 Hz: the reference is piecewise linear, and
     # differentiating it gives a rotational acceleration spike at sample 764 (24-30 rad/s^2
-    # with the authors' settings) that the arm, following through its impedance, never makes
+    # with the authors' settings) that the arm, following through its impedance, never makes.
+    # The map is the one the GP's former lower bound (0.1 m) fitted: its sharper warp makes
+    # the corner exceed the limit; at the identified 0.19 m no recorded trial's reaches 21
     demo = load_demo(os.path.join(seed_dir, "stack_two", "demo.npz"), rate=20.0)
     tg = load_keypoints(os.path.join(seed_dir, "stack_two", "keypoints.json"), trial="target_25")
-    res = transport(demo, tg, Options(linear="translation", offset_frame="world"))
+    res = transport(demo, tg, Options(linear="translation", offset_frame="world", length_scale_bounds=(0.1, 0.5)))
     w = 2 * np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", res.quat[1:], res.quat[:-1])), 0, 1)) * 50.0
     corner = np.abs(np.diff(w)).max() * 50.0
     assert corner > 25.0  # the reference's corner, beyond 90 % of the 25 rad/s^2 limit

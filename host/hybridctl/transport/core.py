@@ -102,7 +102,12 @@ class Options:
     # the rigid part only ("rigid": for round objects, whose orientation means nothing to
     # the task, where a strongly warped map, e.g. swapped cups, would turn the tool fast)
     orientation: Literal["jacobian", "rigid"] = "jacobian"
-    length_scale_bounds: tuple[float, float] = (0.1, 0.5)
+    # the GP's length scale (m). Two keypoints whose residuals point opposite ways (objects
+    # that moved differently) make the likelihood run to the lower bound, so the lower bound
+    # is then the length scale itself: identified from the platform's recorded trials by
+    # tools/identify_length_scale.py (where the demonstration near each tag moves as that
+    # tag moved; 0.19 m: stack_two 3.1 mm and push_red 0.8 mm median, 20.6 and 2.2 at 0.1 m)
+    length_scale_bounds: tuple[float, float] = (0.19, 0.5)
     noise: float = 1e-8  # m^2; small so that keypoints are reproduced (about 0.1 mm)
     anisotropic: bool | None = None  # None: from the number of keypoints (gp.ANISOTROPIC_MIN_POINTS)
     speed: float = 1.0
