@@ -199,7 +199,9 @@ def _narrow(task: Task, n: int, rng: np.random.Generator) -> list[Trial]:
 PROTOCOLS: dict[str, Protocol] = {
     p.name: p
     for p in (
-        Protocol("stack", "stack", 20, "19/20 (10 in the demonstration's order, 10 swapped)", 19 / 20, _stack),
+        # the stacking taught from the platform's recording, on the arm identified from the
+        # recordings (the `stack` task lays issue 15's arm on the table: it lifts nothing)
+        Protocol("stack", "stack_recorded", 20, "19/20 (10 in the demonstration's order, 10 swapped)", 19 / 20, _stack),
         Protocol("pull", "pull", 15, "15/15 (random start and goal, pulled left to right)", 1.0, _pull),
         Protocol("dynamic_grasp", "dynamic_grasp", 9, "9/9 (3 x 3 grid, speed 1.5)", 1.0, _grid),
         Protocol("noise", "dynamic_grasp", 10, "100 % within 5 cm of perception error", None, _noise),
@@ -237,7 +239,7 @@ PROTOCOLS: dict[str, Protocol] = {
 # lie on top of the walls and the object, 17 cm up (tags 14 and 15, 22 cm apart along x),
 # not on the table in front of two walls as the narrow task's model has them;
 # heat_map_skill has no recorded targets.
-SEED_RECORDINGS = {"stack_two": ("stack", 1.0), "push_red": ("pull", 1.0), "dynamic_grasp": ("dynamic_grasp", 1.5)}
+SEED_RECORDINGS = {"stack_two": ("stack_recorded", 1.0), "push_red": ("pull", 1.0), "dynamic_grasp": ("dynamic_grasp", 1.5)}
 # The recordings store no sample rate. The paper says 50 Hz; the published scripts' rate
 # objects were made at 20 Hz, and at 50 Hz the largest step of dynamic_grasp (3.8 cm)
 # would be 1.9 m/s, beyond the Panda's limit (../shared/data/seed_experiments/README.md)

@@ -23,7 +23,7 @@ REQUIRED = ("protocol", "trial", "seed", "variant", "score", "success", "reason"
 def test_the_stacking_protocol_has_half_its_scenes_in_the_demonstrations_order_and_half_swapped():
     trials = ev.trials_for("stack", seed=3)
     assert len(trials) == 20
-    task = load("stack")
+    task = load(ev.PROTOCOLS["stack"].task)
     small, large = task.tag_by_name("small_cup").tag_id, task.tag_by_name("large_cup").tag_id
     order = [np.sign(t.scene[large][1] - t.scene[small][1]) for t in trials]
     assert order[:10] == [1.0] * 10 and order[10:] == [-1.0] * 10  # the demonstration has the large cup at +y
@@ -165,7 +165,7 @@ def test_the_seed_protocol_runs_the_platforms_recordings_to_their_targets(seed_d
     for t in trials:
         by.setdefault(os.path.basename(t.recording), []).append(t)
     assert {k: len(v) for k, v in by.items()} == {"stack_two": 26, "push_red": 15, "dynamic_grasp": 10}
-    assert {t.task for t in by["stack_two"]} == {"stack"} and by["dynamic_grasp"][0].extra["speed"] == 1.5
+    assert {t.task for t in by["stack_two"]} == {"stack_recorded"} and by["dynamic_grasp"][0].extra["speed"] == 1.5
     t = by["push_red"][1]
     kps = load_keypoints(os.path.join(t.recording, "keypoints.json"), trial=t.target)
     assert all(t.scene[k.tag_id][:2] == [round(float(v), 6) for v in k.position[:2]] for k in kps)
