@@ -148,7 +148,9 @@ class Board:
         self.period_us = 1000000 // p[index("loop_hz")]
         self.state_period_us = 1000000 // p[index("state_hz")]
         self.buttons.debounce_us = p[index("debounce_ms")] * 1000
-        self.goal_addr = models.GOAL_CURRENT if p[_P_OUTPUT] == 1 else models.GOAL_PWM
+        out = p[_P_OUTPUT]
+        self.goal_addr = models.GOAL_POSITION if out == 2 else models.GOAL_CURRENT if out == 1 else models.GOAL_PWM
+        self.goal_size = 4 if out == 2 else 2
         self.stall_us = p[index("stall_ms")] * 1000
 
     # ---- time --------------------------------------------------------------------------
@@ -380,7 +382,8 @@ class Board:
     def configure_servos(self):
         """Check and set up both servos for torque control. Returns (ok, servo id, reason)."""
         bus = self.bus
-        out_current = self.params.v[_P_OUTPUT] == 1
+        output = self.params.v[_P_OUTPUT]
+        out_current = output >= 1  # current, or current-based position: the current limit applies
         for i in range(2):
             sid = self.ids[i]
             code, model, _fw = bus.ping(sid)
@@ -389,12 +392,13 @@ class Board:
             if model not in models.MODELS:
                 return False, sid, "servo %d is model %d, not a supported Dynamixel" % (sid, model)
             self.models[i] = model
-            mode = models.MODE_CURRENT if out_current else models.MODE_PWM
+            mode = models.MODE_CURRENT_POSITION if output == 2 else models.MODE_CURRENT if out_current else models.MODE_PWM
             if mode not in models.MODELS[model]["modes"]:
                 return (
                     False,
                     sid,
-                    "servo %d (%s) has no %s mode; set output=0 (PWM)" % (sid, models.MODELS[model]["name"], "current"),
+                    "servo %d (%s) has no %s mode; set output=0 (PWM)"
+                    % (sid, models.MODELS[model]["name"], "current-based position" if output == 2 else "current"),
                 )
             code, hw = bus.read(sid, _HW_ERROR, 1)
             if code != B.OK:
@@ -414,7 +418,16 @@ class Board:
             if code != B.OK:
                 return False, sid, "servo %d: reading its %s limit failed" % (sid, "current" if out_current else "PWM")
             self.goal_cap[i] = cap
-            if bus.write(sid, self.goal_addr, 0, 2) != B.OK:
+            if output == 2:
+                # the servo's own position loop, at most out_limit of current; its goal where it
+                # stands, so that torque on does not move it
+                limit = self.params.v[_P_LIMIT]
+                if bus.write(sid, models.GOAL_CURRENT, limit if limit < cap else cap, 2) != B.OK:
+                    return False, sid, "servo %d refused its goal current" % sid
+                code, here = bus.read(sid, models.PRESENT_POSITION, 4, True)
+                if code != B.OK or bus.write(sid, models.GOAL_POSITION, here, 4) != B.OK:
+                    return False, sid, "servo %d refused a goal position where it stands" % sid
+            elif bus.write(sid, self.goal_addr, 0, 2) != B.OK:
                 return False, sid, "servo %d refused a zero goal" % sid
             if bus.write(sid, _TORQUE, 1, 1) != B.OK:
                 return False, sid, "servo %d refused torque on" % sid
@@ -604,6 +617,17 @@ class Board:
         if not self.flags & C.FLAG_TORQUE or self.mode == C.MODE_FAULT:
             return
         p = self.params.v
+        if self.goal_size == 4:
+            # output 2: the reference as the servo's goal position (its own loop closes it, at
+            # most out_limit of current); out reports how far the tendon is from it, in um
+            # (clamped to the field's int16)
+            for i in range(2):
+                g = control.goal_ticks(self.ref_nm[i] // 1000, p[_P_ZERO[i]], p[_P_DIR[i]], self.q8)
+                e = control.length_um(g, p[_P_ZERO[i]], p[_P_DIR[i]], self.q8) - self.len_um[i]
+                self.out[i] = 32767 if e > 32767 else -32767 if e < -32767 else e
+                self.goals[i] = g
+            self.bus.sync_write(self.goal_addr, 4, self.ids, self.goals, 2)
+            return
         kp = p[_P_KP]
         kd = p[_P_KD]
         limit = p[_P_LIMIT]

@@ -34,6 +34,15 @@ def length_um(ticks, zero, direction, q8):
     return direction * ((d * q8) >> 8)
 
 
+def goal_ticks(len_um, zero, direction, q8):
+    """The servo position (ticks) at which the tendon is len_um long: length_um's inverse."""
+    if len_um > E_MAX:
+        len_um = E_MAX
+    elif len_um < -E_MAX:
+        len_um = -E_MAX
+    return zero + direction * ((len_um << 8) // q8)
+
+
 def velocity_um_s(vel_units, direction, scale):
     if vel_units > 2047:
         vel_units = 2047

@@ -20,7 +20,10 @@ TABLE = (
     ("kp_q10", P_INT, 0, 10000, 200),  # actuator units per um of error, x 1024
     ("kd_q16", P_INT, 0, 10000, 400),  # actuator units per um/s of error rate, x 65536
     ("out_limit", P_INT, 0, 2047, 600),  # |actuator command| limit (Goal PWM units, or mA)
-    ("output", P_ENUM, 0, 1, 0),  # 0 Goal PWM (every model), 1 Goal Current (MX-64/106, X)
+    # 0 Goal PWM (every model), 1 Goal Current (MX-64/106, X), 2 Goal Position in current-based
+    # position mode at out_limit of current: the servo's own position loop, what the platform's
+    # code ran (mode 5, Current Limit 100; ../shared/reference/platform.md)
+    ("output", P_ENUM, 0, 2, 0),
     ("tendon1_min_um", P_INT, -200000, 200000, -5000),
     ("tendon1_max_um", P_INT, -200000, 200000, 60000),
     ("tendon2_min_um", P_INT, -200000, 200000, -5000),

@@ -264,3 +264,38 @@ def test_board_clock_survives_the_30_bit_wrap():
     ts = [t for t, *_ in trace]
     assert all(abs(b - a - 20000) <= 50 for a, b in zip(ts, ts[1:])), ts  # across the wrap: unbroken
     assert h.board.mode == C.MODE_RUN
+
+
+def test_output_2_hands_the_loop_to_the_servos_position_mode_at_the_current_limit():
+    # the platform's code ran its servos in current-based position mode (Operating Mode 5)
+    # at Current Limit 100: output 2 sets them so, and streams each reference as Goal Position
+    # (the tendon's length through the pulley, from the zero), its current at out_limit
+    from firmware import control
+    from firmware.dxl import models
+
+    h = Harness(sim.SimHAL(sim.SimClock(poll_cost_us=1), servos=sim.make_servos((1, 2), 311)))
+    for name, value in (("output", 2), ("out_limit", 100)):
+        assert h.set_param(name, value).kind == "ACK"
+    run_mode(h, C.MODE_RUN)
+    servos = [h.hal.servos.servo(i) for i in (1, 2)]
+    assert [s.get("operating_mode") for s in servos] == [models.MODE_CURRENT_POSITION] * 2
+    assert [s.get("goal_current") for s in servos] == [100, 100]
+    trace = stream(h, [5000, 3000], 1500)
+    p = h.board.params.v
+    q8 = control.um_per_tick_q8(p[index("pulley_radius_um")])
+    for i, (s, ref) in enumerate(zip(servos, (5000, 3000))):
+        assert s.get("goal_position") == control.goal_ticks(ref, p[index("zero%d_ticks" % (i + 1))], 1, q8)
+    _t, lens, refs, mode = trace[-1]
+    assert mode == C.MODE_RUN and abs(lens[0] - 5000) < 100 and abs(lens[1] - 3000) < 100, lens
+    # STATE's out: how far each tendon is from its goal, in um
+    h.send("TENDON_REF", ref_um=[5000, 3000])
+    h.run_ms(40)
+    st = h.states()[-1]
+    assert all(abs(o) < 100 for o in st.fields["out"]), st.fields["out"]
+
+
+def test_output_2_on_a_servo_without_current_based_position_mode_says_so():
+    h = Harness()  # MX-28s: PWM only
+    assert h.set_param("output", 2).kind == "ACK"
+    r = h.request("SET_MODE", mode=C.MODE_RUN)
+    assert r.kind == "NACK" and "no current-based position mode" in r.fields["text"], r

@@ -8,7 +8,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 HERE = os.path.dirname(os.path.abspath(__file__))
-BOARD_CHECKS = 18  # the checks mp_board_checks.py makes; every runtime must make them all
+BOARD_CHECKS = 22  # the checks mp_board_checks.py makes; every runtime must make them all
 
 
 def micropython():

@@ -178,7 +178,7 @@ def test_the_dynamic_grasp_taught_as_the_platform_did_it_lifts_its_cylinder_on_t
     move and the demonstration ends with it held in the air (the rig's judge)."""
     assert load("dynamic_grasp").sim_arm == "identified"
     demo, ls = _teach_watched("dynamic_grasp")
-    assert ls.get_param("output") == 1 and ls.get_param("out_limit") == 100  # current, the authors' limit
+    assert ls.get_param("output") == 2 and ls.get_param("out_limit") == 100  # mode 5 at the authors' current limit
     o = ls.outcome()
     assert o.ok, o.reason
     assert ls.world.body_pos("object")[2] > 0.3, o.reason  # held high, not just off the table

@@ -82,8 +82,12 @@ def board_params(task: Task) -> dict[str, int]:
     """The board's parameters the task's arm needs (set at connect), by name."""
     if task.sim_arm == "issue15":
         return {}
+    # the servos as the platform's code ran them (current-based position mode at Current Limit
+    # 100: platform.md), and as the replays the arm was identified from drive them: with the
+    # board's PD in Goal Current instead, the eval's stacking set 2 of its 10 same-sides scenes
+    # down on the small cup, which the replay sets down in all 10 (docs/physics.md)
     p = rig_params(task)
-    return {"output": 1, "out_limit": seed.CURRENT_LIMIT, "pulley_radius_um": round(p.pulley_radius_m * 1e6)}
+    return {"output": 2, "out_limit": seed.CURRENT_LIMIT, "pulley_radius_um": round(p.pulley_radius_m * 1e6)}
 
 
 def physics_world(task: Task, scene: Scene) -> PhysicsWorld:
