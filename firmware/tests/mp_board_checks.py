@@ -81,51 +81,40 @@ storage.cut_after = 30
 check(h.request("PARAM_SAVE").fields["code"] == C.NACK_FLASH_ERROR, "torn save refused")
 check(Harness(storage=storage).board.params.get("kp_q10") == 123, "last complete save loaded")
 
+
 # one loop step (TENDON_REF in, servo cycle, STATE out) allocates nothing
+def locked_steps(h):
+    """RUN in its steady state, then ten loop steps under the heap lock; what they sent."""
+    run_mode(h, C.MODE_RUN)
+    stream(h, [2000, 2000], 200)
+    h.keepalive = False
+    b = h.board
+    frames = [C.encode("TENDON_REF", (h.seq + k) & 0xFFFF, 0, ref_um=[2000 + k, 2000]) for k in range(10)]
+    h.seq += 10
+    # the frames arrive through the simulated link, which itself may allocate: queue them first
+    for f in frames:
+        h.hal.link.host_send(f)
+    b.last_state_us = b.clock.ticks_add(b.clock.ticks_us(), -b.state_period_us)  # a STATE is due
+    sim.heap_lock()
+    try:
+        for _ in range(10):
+            b.step()
+    finally:
+        sim.heap_unlock()
+    return C.Decoder().feed(h.hal.link.host_take())
+
+
 h = Harness()
-run_mode(h, C.MODE_RUN)
-stream(h, [2000, 2000], 200)
-h.keepalive = False
-b = h.board
-frames = [C.encode("TENDON_REF", (h.seq + k) & 0xFFFF, 0, ref_um=[2000 + k, 2000]) for k in range(10)]
-h.seq += 10
-b.last_state_us = b.clock.ticks_add(b.clock.ticks_us(), -b.state_period_us)  # a STATE is due
-# the frames arrive through the simulated link, which itself may allocate: queue them first
-for f in frames:
-    h.hal.link.host_send(f)
-b.last_state_us = b.clock.ticks_add(b.clock.ticks_us(), -b.state_period_us)
-_ = 0  # every global the locked loop assigns exists before: a new one may grow the dict
-sim.heap_lock()
-try:
-    for _ in range(10):
-        b.step()
-finally:
-    sim.heap_unlock()
-out = C.Decoder().feed(h.hal.link.host_take())
+out = locked_steps(h)
 check(any(m.kind == "STATE" for m in out), "a STATE was sent under the heap lock")
-check(b.last_ref_seq == (h.seq - 1) & 0xFFFF, "the references were applied under the heap lock")
+check(h.board.last_ref_seq == (h.seq - 1) & 0xFFFF, "the references were applied under the heap lock")
 check(not [m for m in out if m.kind == "EVENT"], "no events in the steady state")
 
 # output 2 (the servos' own position loop, current-based position mode): the same steady
 # state allocates nothing either
 h = Harness(sim.SimHAL(sim.SimClock(poll_cost_us=1), servos=sim.make_servos((1, 2), 311)))
 check(h.set_param("output", 2).kind == "ACK", "output 2 set")
-run_mode(h, C.MODE_RUN)
-stream(h, [2000, 2000], 200)
-h.keepalive = False
-b = h.board
-frames = [C.encode("TENDON_REF", (h.seq + k) & 0xFFFF, 0, ref_um=[2000 + k, 2000]) for k in range(10)]
-h.seq += 10
-for f in frames:
-    h.hal.link.host_send(f)
-b.last_state_us = b.clock.ticks_add(b.clock.ticks_us(), -b.state_period_us)
-sim.heap_lock()
-try:
-    for _ in range(10):
-        b.step()
-finally:
-    sim.heap_unlock()
-out = C.Decoder().feed(h.hal.link.host_take())
+out = locked_steps(h)
 check(any(m.kind == "STATE" for m in out), "output 2: a STATE was sent under the heap lock")
 check(h.hal.servos.servo(1).get("goal_position") != 0, "output 2: goal positions written")
 print("OK", checks)
