@@ -12,6 +12,7 @@ except ImportError:
 E_MAX = const(100000)  # um: error clamp before the gain
 EDOT_MAX = const(100000)  # um/s
 TICKS_MAX = const(250000)  # |position - zero| ticks (61 turns)
+LEN_MAX = const(200000)  # um: the tendon limits' bounds (params.py); x 256 stays below 2**30
 
 
 def um_per_tick_q8(pulley_radius_um):
@@ -36,10 +37,10 @@ def length_um(ticks, zero, direction, q8):
 
 def goal_ticks(len_um, zero, direction, q8):
     """The servo position (ticks) at which the tendon is len_um long: length_um's inverse."""
-    if len_um > E_MAX:
-        len_um = E_MAX
-    elif len_um < -E_MAX:
-        len_um = -E_MAX
+    if len_um > LEN_MAX:
+        len_um = LEN_MAX
+    elif len_um < -LEN_MAX:
+        len_um = -LEN_MAX
     return zero + direction * ((len_um << 8) // q8)
 
 

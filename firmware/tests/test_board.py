@@ -299,3 +299,15 @@ def test_output_2_on_a_servo_without_current_based_position_mode_says_so():
     assert h.set_param("output", 2).kind == "ACK"
     r = h.request("SET_MODE", mode=C.MODE_RUN)
     assert r.kind == "NACK" and "no current-based position mode" in r.fields["text"], r
+
+
+def test_goal_ticks_is_the_inverse_of_the_tendon_length_within_a_tick():
+    from firmware import control
+
+    for r_um in (5547, 10000):
+        q8 = control.um_per_tick_q8(r_um)
+        tick_um = 2 * 3.14159265 * r_um / 4096
+        for d in (1, -1):
+            for length in (-40000, -5000, 0, 1234, 46000, 110000, 200000):
+                g = control.goal_ticks(length, 2048, d, q8)
+                assert abs(control.length_um(g, 2048, d, q8) - length) <= tick_um + 1, (r_um, d, length)
