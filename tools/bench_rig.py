@@ -90,7 +90,7 @@ def main():
 
 
 def bench(load, physics=False, live=False):
-    task = T.load("stack")
+    task = T.load("stack_quick")
     if physics:
         rig_ = PhysicsRig(task, demo_scene(task))
     else:

@@ -102,7 +102,7 @@ def child(spec: dict) -> None:
     from hybridctl.teach import teach
 
     ended = (SessionError, BoardError, LinkLost, RobotError)
-    task = T.load("stack")
+    task = T.load("stack_quick")
     out = spec["out"]
     res: dict = {}
     with SimRig(task, demo_scene(task), runtime="micropython", seed=spec["seed"]) as rig:

@@ -41,14 +41,21 @@ from .transport.io import load_keypoints
 
 # ---- variants ----------------------------------------------------------------------------
 
+# the anchored variant's neighbourhood: where the recordings' tool works round an object (its
+# TCP 6-11 cm from a cup's axis while the cables wind, platform.md), the neighbourhood
+# tools/identify_length_scale.py judges the map in
+ANCHOR_M = 0.12
 # transport options (transport.core.Options fields) and ablations, by name
 VARIANTS: dict[str, dict[str, Any]] = {
     # the method as the platform's authors ran it: a translation, offsets kept in the world
     # frame (the transport's defaults since this evaluation chose them)
-    "paper": {"options": {"linear": "translation", "offset_frame": "world"}},
+    "paper": {"options": {"linear": "translation", "offset_frame": "world", "anchor_m": 0.0}},
+    # the paper's, and the demonstration near each object moved as that object moved
+    # (transport.core.Options.anchor_m at ANCHOR_M)
+    "anchored": {"options": {"linear": "translation", "offset_frame": "world", "anchor_m": ANCHOR_M}},
     # a rotation (a yaw from two keypoints) fitted as the linear part, offsets turned with it
     # (this project's defaults before)
-    "rotation": {"options": {"linear": "auto", "offset_frame": "linear"}},
+    "rotation": {"options": {"linear": "auto", "offset_frame": "linear", "anchor_m": 0.0}},
     # what the task file says
     "task": {"options": {}},
     # ablations, on the task's options: the linear part alone, a rigid tool, no transport
@@ -56,7 +63,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "rigid-tool": {"options": {}, "rigid_tool": True},
     "replay": {"options": {}, "replay": True},
 }
-DEFAULT_VARIANTS = ("paper", "rotation", "linear-only", "rigid-tool", "replay")
+DEFAULT_VARIANTS = ("paper", "anchored", "rotation", "linear-only", "rigid-tool", "replay")
 
 
 # ---- protocols -----------------------------------------------------------------------------
@@ -201,7 +208,7 @@ PROTOCOLS: dict[str, Protocol] = {
     for p in (
         # the stacking taught from the platform's recording, on the arm identified from the
         # recordings (the `stack` task lays issue 15's arm on the table: it lifts nothing)
-        Protocol("stack", "stack_recorded", 20, "19/20 (10 in the demonstration's order, 10 swapped)", 19 / 20, _stack),
+        Protocol("stack", "stack", 20, "19/20 (10 in the demonstration's order, 10 swapped)", 19 / 20, _stack),
         Protocol("pull", "pull", 15, "15/15 (random start and goal, pulled left to right)", 1.0, _pull),
         Protocol("dynamic_grasp", "dynamic_grasp", 9, "9/9 (3 x 3 grid, speed 1.5)", 1.0, _grid),
         Protocol("noise", "dynamic_grasp", 10, "100 % within 5 cm of perception error", None, _noise),
@@ -239,7 +246,7 @@ PROTOCOLS: dict[str, Protocol] = {
 # lie on top of the walls and the object, 17 cm up (tags 14 and 15, 22 cm apart along x),
 # not on the table in front of two walls as the narrow task's model has them;
 # heat_map_skill has no recorded targets.
-SEED_RECORDINGS = {"stack_two": ("stack_recorded", 1.0), "push_red": ("pull", 1.0), "dynamic_grasp": ("dynamic_grasp", 1.5)}
+SEED_RECORDINGS = {"stack_two": ("stack", 1.0), "push_red": ("pull", 1.0), "dynamic_grasp": ("dynamic_grasp", 1.5)}
 # The recordings store no sample rate. The paper says 50 Hz; the published scripts' rate
 # objects were made at 20 Hz, and at 50 Hz the largest step of dynamic_grasp (3.8 cm)
 # would be 1.9 m/s, beyond the Panda's limit (../shared/data/seed_experiments/README.md)

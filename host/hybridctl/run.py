@@ -81,6 +81,7 @@ def plan(
         keep_z=task.keep_z,
         offset_frame=task.offset_frame,
         orientation=task.orientation,
+        anchor_m=task.anchor_m,
         speed=speed or task.speed,
         rate=task.rate_hz,
     )

@@ -82,6 +82,7 @@ class Task:
     offset_frame: str = "world"
     orientation: str = "jacobian"
     keep_z: bool = True
+    anchor_m: float = 0.0  # transport.core.Options.anchor_m: 0, the tags' points alone (the paper's)
     sigma_contact_m: float = 0.05
     force_n: float = 40.0  # preflight: the steady force of a target held beyond reach
     contact_n: float = 20.0  # preflight: the rigid tool held on the table
@@ -175,6 +176,8 @@ class _Transport(BaseModel):
     offset_frame: Literal["world", "linear", "tag"] = "world"
     orientation: Literal["jacobian", "rigid"] = "jacobian"
     keep_z: bool = True
+    # the demonstration within this of a tag moves as that tag moved (transport.core.Options)
+    anchor_m: float = _lim(0.0, 0.3, 0.0)
 
 
 class _Preflight(BaseModel):
@@ -386,6 +389,7 @@ def load(path_or_name: str) -> Task:
         offset_frame=tr.offset_frame,
         orientation=tr.orientation,
         keep_z=tr.keep_z,
+        anchor_m=tr.anchor_m,
         sigma_contact_m=f.preflight.sigma_contact_m,
         force_n=f.preflight.force_n,
         contact_n=f.preflight.contact_n,

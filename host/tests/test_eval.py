@@ -81,7 +81,7 @@ def test_the_command_refuses_what_it_cannot_run(tmp_path):
     r = CliRunner().invoke(cli, ["eval", "--protocol", "seed", "--data", str(tmp_path), "-o", str(tmp_path / "r.jsonl")])
     assert r.exit_code != 0 and "none of the recordings stack_two, push_red, dynamic_grasp is there" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "pull", "--variant", "fast", "-o", str(tmp_path / "r.jsonl")])
-    assert r.exit_code != 0 and "fast: one of paper, rotation, task, linear-only, rigid-tool, replay" in r.output
+    assert r.exit_code != 0 and "fast: one of paper, anchored, rotation, task, linear-only, rigid-tool, replay" in r.output
     r = CliRunner().invoke(cli, ["eval", "--protocol", "stacking"])
     assert r.exit_code != 0 and "stacking: one of stack, pull" in r.output
 
@@ -165,7 +165,7 @@ def test_the_seed_protocol_runs_the_platforms_recordings_to_their_targets(seed_d
     for t in trials:
         by.setdefault(os.path.basename(t.recording), []).append(t)
     assert {k: len(v) for k, v in by.items()} == {"stack_two": 26, "push_red": 15, "dynamic_grasp": 10}
-    assert {t.task for t in by["stack_two"]} == {"stack_recorded"} and by["dynamic_grasp"][0].extra["speed"] == 1.5
+    assert {t.task for t in by["stack_two"]} == {"stack"} and by["dynamic_grasp"][0].extra["speed"] == 1.5
     t = by["push_red"][1]
     kps = load_keypoints(os.path.join(t.recording, "keypoints.json"), trial=t.target)
     assert all(t.scene[k.tag_id][:2] == [round(float(v), 6) for v in k.position[:2]] for k in kps)

@@ -133,9 +133,9 @@ def test_a_speed_that_leaves_no_motion_is_refused(files, tmp_path):
         (["calibrate", "--sim", "--poses", "2"], ["--poses"]),
         (["calibrate", "--sim", "--tag-size", "inf"], ["--tag-size"]),
         (["calibrate", "--sim", "--tag-id", "-13"], ["--tag-id"]),
-        (["teach", "--task", "stack", "--sim", "-o", "x.mcap", "--max-s", "nan"], ["--max-s"]),
-        (["run", "--task", "stack", "--sim", "--demo", __file__, "--speed", "1e9"], ["--speed"]),
-        (["run", "--task", "stack", "--sim", "--demo", __file__, "--speed", "nan"], ["--speed"]),
+        (["teach", "--task", "stack_quick", "--sim", "-o", "x.mcap", "--max-s", "nan"], ["--max-s"]),
+        (["run", "--task", "stack_quick", "--sim", "--demo", __file__, "--speed", "1e9"], ["--speed"]),
+        (["run", "--task", "stack_quick", "--sim", "--demo", __file__, "--speed", "nan"], ["--speed"]),
     ],
 )
 def test_command_options_are_checked(args, names):
@@ -163,10 +163,10 @@ def test_outputs_are_checked_before_the_work(files, tmp_path):
 def test_a_recording_is_never_replaced_without_force(tmp_path):
     rec = tmp_path / "demo.mcap"
     rec.write_bytes(b"precious")
-    refused(invoke("teach", "--task", "stack", "--sim", "-o", str(rec)), "exists", "--force")
+    refused(invoke("teach", "--task", "stack_quick", "--sim", "-o", str(rec)), "exists", "--force")
     assert rec.read_bytes() == b"precious"
     # run -o onto its own demonstration
-    refused(invoke("run", "--task", "stack", "--sim", "--demo", str(rec), "-o", str(rec)), "also an input")
+    refused(invoke("run", "--task", "stack_quick", "--sim", "--demo", str(rec), "-o", str(rec)), "also an input")
     assert rec.read_bytes() == b"precious"
     refused(invoke("export", str(rec), "--csv", str(rec)), "suffix")
     refused(invoke("calibrate", "--sim", "-o", str(tmp_path / "nowhere" / "he.json")), "does not exist")
@@ -397,7 +397,7 @@ def test_a_file_that_is_no_npz(files, tmp_path):
 
 # ---- task files ----------------------------------------------------------------------------------
 
-STACK = open(os.path.join(task_mod.TASKS_DIR, "stack.toml")).read()
+STACK = open(os.path.join(task_mod.TASKS_DIR, "stack_quick.toml")).read()
 
 BAD_TASK_EDITS = [
     ("look_pos = [0.48, 0.0, 0.40]", "look_pos = [0.48, 0, -0.5]", "look_pos"),
@@ -429,12 +429,12 @@ BAD_TASK_EDITS = [
     ("speed = 1.0", "speed = nan", "speed"),
     ("[execution]", "[execution]\nrate_hz = 0", "rate_hz"),
     ("steps = [", "steps = [1, 2]\nold = [", "steps"),
-    ('name = "stack"', "name = 5", "name"),
+    ('name = "stack_quick"', "name = 5", "name"),
     # an object without a tag must say where it stands; a tag's object may not
     ("objects = { small_cup = {", 'objects = { saucer = { kind = "marker" }, small_cup = {', "saucer"),
     ("objects = { small_cup = {", 'objects = { saucer = { kind = "marker", at = "plate" }, small_cup = {', "plate"),
     ('objects = { small_cup = { kind = "cup",', 'objects = { small_cup = { kind = "cup", at = "large_cup",', "small_cup"),
-    ('name = "stack"', "", "name"),
+    ('name = "stack_quick"', "", "name"),
     # a step the hand passes through does not stop there: it cannot hold; the arm is one the rig has
     ("buttons = [0, 2], hold_s = 0.8 }", "buttons = [0, 2], hold_s = 0.8, through = true }", "through"),
     ("tolerance_m = 0.015", 'tolerance_m = 0.015\narm = "rubber band"', "arm"),

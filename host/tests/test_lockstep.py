@@ -38,7 +38,7 @@ def _press_and_watch(task) -> tuple[str, list[int], float]:
 
 
 def test_the_same_inputs_give_the_same_world_bit_for_bit_and_the_firmware_ramps_on_its_clock():
-    task = load("stack")
+    task = load("stack_quick")
     a, refs, gained = _press_and_watch(task)
     b, _, _ = _press_and_watch(task)
     assert a == b
@@ -49,7 +49,7 @@ def test_the_same_inputs_give_the_same_world_bit_for_bit_and_the_firmware_ramps_
 
 
 def test_the_reference_watchdog_fires_on_the_simulated_clock():
-    task = load("stack")
+    task = load("stack_quick")
     ls = Lockstep(task, demo_scene(task))
     ls.connect()
     timeout_ms = ls.get_param("ref_timeout_ms")
@@ -222,7 +222,7 @@ def _teach_watched(name: str):
 
 @pytest.fixture(scope="module")
 def stack_recorded():
-    return _teach_watched("stack_recorded")
+    return _teach_watched("stack")
 
 
 def test_the_stacking_taught_from_the_recording_lifts_the_large_cup_and_carries_it_to_the_small_one(stack_recorded):

@@ -162,7 +162,7 @@ def test_no_tag_in_view_names_what_was_expected():
     spec.tags[0].T = spec.tags[0].T.copy()
     spec.tags[0].T[:3, 3] = [3.0, 3.0, 0.0]  # far out of view
     with pytest.raises(PerceptionError, match=r"tag\(s\) \[13, 14\] not seen.*saw none"):
-        detect(scene_camera(spec), config_from("stack", None), 2)
+        detect(scene_camera(spec), config_from("stack_quick", None), 2)
 
 
 def test_wrong_family_is_named():
@@ -254,7 +254,7 @@ def test_detect_cli_synthetic_scene_in_the_robot_frame(tmp_path):
     spec.tags[1].T[:3, 3] = [0.45, -0.06, 0.0]
     path = tmp_path / "scene.json"
     path.write_text(json.dumps(spec.to_dict()))
-    r = _cli("detect", "--camera", "synthetic", str(path), "--task", "stack", "--json")
+    r = _cli("detect", "--camera", "synthetic", str(path), "--task", "stack_quick", "--json")
     assert r.returncode == 0, r.stderr
     got = {k["tag_id"]: np.array(k["position_m"]) for k in json.loads(r.stdout)}
     assert float(np.linalg.norm(got[13] - [0.52, 0.03, 0.0])) < 0.003

@@ -50,7 +50,7 @@ def test_a_new_scene_with_the_tendons_pulled_keeps_the_arm_as_its_cables_hold_it
     stacking task's), whose free curl at 40 mm takes under 10 N."""
     from hybridctl.sim.scene import random_scene
 
-    task = load("stack")
+    task = load("stack_quick")
     assert task.sim_arm == "issue15"
     with PhysicsRig(task, demo_scene(task)) as rig:
         rig.board.set_mode("RUN")

@@ -27,7 +27,7 @@ from hybridctl.teach import teach
 
 @pytest.fixture(scope="module")
 def taught_rig(tmp_path_factory):
-    task = T.load("stack")
+    task = T.load("stack_quick")
     out = str(tmp_path_factory.mktemp("rig") / "demo.mcap")
     rig = SimRig(task, demo_scene(task), runtime="micropython")
     res = teach(rig, out, rig.demonstrator())
@@ -157,7 +157,20 @@ def test_board_fault_mid_run_ends_safe(taught):
 def test_ctrl_c_mid_teach_leaves_a_readable_recording(tmp_path):
     out = str(tmp_path / "cut.mcap")
     p = subprocess.Popen(
-        [sys.executable, "-m", "hybridctl", "teach", "--sim", "--runtime", "cpython", "--task", "stack", "-o", out, "--yes"],
+        [
+            sys.executable,
+            "-m",
+            "hybridctl",
+            "teach",
+            "--sim",
+            "--runtime",
+            "cpython",
+            "--task",
+            "stack_quick",
+            "-o",
+            out,
+            "--yes",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -195,7 +208,7 @@ def test_detection_process_matches_detection_in_thread():
     from hybridctl.sim.camera import ArmCamera
     from hybridctl.sim.scene import EE_T_CAM
 
-    task = T.load("stack")
+    task = T.load("stack_quick")
     robot = SimPanda()
     robot.connect()
     try:
@@ -237,7 +250,7 @@ def test_the_camera_stream_records_a_tag_off_the_table():
     from hybridctl.sim.camera import ArmCamera
     from hybridctl.sim.scene import EE_T_CAM
 
-    stack = T.load("stack")
+    stack = T.load("stack_quick")
     robot = SimPanda()
     robot.connect()
 
@@ -349,7 +362,7 @@ def test_a_run_whose_look_misses_a_tag_is_a_row_of_the_demo_not_its_end(monkeypa
 
     monkeypatch.setattr(demo_mod, "run", no_tag)
     rig = SimpleNamespace(board=SimpleNamespace(state=lambda: SimpleNamespace(mode="HOLD")))
-    task = T.load("stack")
+    task = T.load("stack_quick")
     row = demo_mod._run_one(rig, task, None, None, demo_scene(task), 3, str(tmp_path), False)
     assert not row.ok and row.index == 3 and row.note == "ended: tag(s) [14] not seen in 5 frame(s)"
 
@@ -374,7 +387,7 @@ def test_a_fault_the_board_will_not_clear_ends_the_demo_with_its_reason(monkeypa
         board=SimpleNamespace(state=lambda: SimpleNamespace(mode="FAULT"), clear_fault=refuse), set_scene=lambda s: None
     )
     rows: list = []
-    demo_mod._run_scenes(rig, T.load("stack"), None, None, np.random.default_rng(0), 5, str(tmp_path), False, rows)
+    demo_mod._run_scenes(rig, T.load("stack_quick"), None, None, np.random.default_rng(0), 5, str(tmp_path), False, rows)
     assert len(rows) == 1, rows
     assert "servo 2 reports overheating" in rows[0].note and "the demo stops here" in rows[0].note, rows[0].note
 

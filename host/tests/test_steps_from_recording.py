@@ -71,7 +71,7 @@ def test_the_steps_take_the_recordings_time_however_finely_it_is_sampled(seed_di
     from hybridctl.sim.scene import demo_scene, step_duration, step_target
     from hybridctl.task import load
 
-    with open(os.path.join(ROOT, "host", "hybridctl", "tasks", "stack_recorded.toml")) as f:
+    with open(os.path.join(ROOT, "host", "hybridctl", "tasks", "stack.toml")) as f:
         head = f.read().split("# tools/steps_from_recording.py")[0]
     for every in (0.5, 0.2, 0.1):
         out = subprocess.run(

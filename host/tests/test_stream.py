@@ -126,7 +126,7 @@ def _plan():
 
 
 PLAN = _plan()
-TASK = T.load("stack")
+TASK = T.load("stack_quick")
 
 
 def _run(delays: dict[tuple[int, str], float], on_step=None):

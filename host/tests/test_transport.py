@@ -461,6 +461,67 @@ def test_keypoints_retargeting_to_one_point_are_merged():
     assert np.linalg.norm(got - want) < 1e-3  # a rigid scene motion moves the shared point rigidly
 
 
+# ---- anchors: the demonstration near each object moves as that object moved -----------
+
+
+def _near_error(demo, res, targets, radius):
+    """Per tag: the largest distance of the transported samples within `radius` of the tag
+    from those samples moved by the tag's own shift (its height kept: keep_z)."""
+    t = {k.tag_id: np.asarray(k.position, dtype=float) for k in targets}
+    out = {}
+    for k in demo.source:
+        near = np.linalg.norm(demo.pos - k.position, axis=1) < radius
+        shift = t[k.tag_id] - k.position
+        shift[2] = 0.0
+        out[k.tag_id] = float(np.linalg.norm((res.demo_pos - demo.pos - shift)[near], axis=1).max())
+    return out
+
+
+def test_anchors_move_the_demonstration_near_each_tag_with_it_and_zero_is_the_paper_s_map():
+    """Two objects moved 0.3 m apart in opposite directions (swapped cups): one GP point per
+    tag leaves the path beside each object millimetres off its object's motion; anchored,
+    every sample within the radius follows its tag within a millimetre. anchor_m = 0 is the
+    map without anchors, bit for bit."""
+    demo = synthetic_demo(5, k=2)
+    a, b = demo.source
+    targets = [Keypoint(a.tag_id, a.position + [0.0, 0.3, 0.0]), Keypoint(b.tag_id, b.position + [0.0, -0.3, 0.0])]
+    plain = transport(demo, targets, Options(linear="translation"))
+    anchored = transport(demo, targets, Options(linear="translation", anchor_m=0.08))
+    # within the radius less two anchor spacings: at its very edge the map turns to the GP's
+    off = _near_error(demo, plain, targets, 0.04)
+    on = _near_error(demo, anchored, targets, 0.04)
+    assert min(off.values()) > 0.005, off  # the case anchors are for
+    assert max(on.values()) < 1e-3, on
+    zero = transport(demo, targets, Options(linear="translation", anchor_m=0.0))
+    assert np.array_equal(zero.demo_pos, plain.demo_pos) and np.array_equal(zero.quat, plain.quat)
+    # the keypoints are still reproduced, and the far field is the linear part's
+    err = np.linalg.norm(anchored.map(anchored.source_points) - anchored.target_points, axis=1)
+    assert err.max() <= 1e-3
+
+
+def test_the_recorded_stacking_anchored_follows_both_cups_and_passes_preflight(seed_dir):
+    """stack_two's 26 recorded trials (16 with the cups swapped) with the `stack` task's
+    transport (a translation, the rigid orientation, anchors at 12 cm): the recording within
+    12 cm of each cup's tag moves with that cup within a millimetre, where one point per
+    tag leaves it up to centimetres off, and preflight refuses none (10 cm: at the radius's
+    very edge the map turns to the GP's)."""
+    kp = os.path.join(seed_dir, "stack_two", "keypoints.json")
+    demo = load_demo(os.path.join(seed_dir, "stack_two", "demo.npz"), load_keypoints(kp, source=True), rate=20.0)
+    worst_plain, worst, refused = 0.0, 0.0, {}
+    for trial in _trials(seed_dir, "stack_two"):
+        tg = load_keypoints(kp, trial=trial)
+        plain = transport(demo, tg, Options(orientation="rigid"))
+        res = transport(demo, tg, Options(orientation="rigid", anchor_m=0.12))
+        worst_plain = max(worst_plain, *_near_error(demo, plain, tg, 0.10).values())
+        worst = max(worst, *_near_error(demo, res, tg, 0.10).values())
+        rep = preflight.check(res)
+        if not rep.ok:
+            refused[trial] = rep.summary()
+    assert worst_plain > 0.01, worst_plain
+    assert worst < 1e-3, worst
+    assert not refused, refused
+
+
 # ---- preflight against the arm: its motion, its kinematics, its limits -----------------
 
 

@@ -34,7 +34,7 @@ def _eval_types():
     "--variant",
     "variants",
     multiple=True,
-    help="paper, rotation, task, linear-only, rigid-tool, replay (repeat; default: all but task)",
+    help="paper, anchored, rotation, task, linear-only, rigid-tool, replay (repeat; default: all but task)",
 )
 @click.option(
     "--scenes", "scenes_file", type=click.Path(dir_okay=False), help="a JSON list of scenes to run instead of sampled ones"

@@ -267,7 +267,12 @@ def run_cmd(
 
 
 @click.command("demo")
-@click.option("--task", "task_name", default="stack", show_default=True)
+@click.option(
+    "--task",
+    "task_name",
+    default=None,
+    help="task TOML or example name [default: stack_quick on the kinematic rig, stack (the platform's own) with --physics]",
+)
 @click.option("--runs", type=click.IntRange(1, 1000), default=5, show_default=True)
 @click.option("--out", "out_dir", default="demo-out", show_default=True, type=click.Path(file_okay=False))
 @click.option("--seed", type=int, default=1, show_default=True)
@@ -287,7 +292,7 @@ def demo_cmd(task_name, runs, out_dir, seed, runtime, physics, live) -> None:
     from ..demo import demo
     from ..task import load
 
-    task = load(task_name)
+    task = load(task_name or ("stack" if physics else "stack_quick"))
     try:
         os.makedirs(out_dir, exist_ok=True)
     except OSError as e:

@@ -44,6 +44,13 @@ PLOT_SUFFIXES = [".png", ".pdf", ".svg", ".jpg", ".jpeg", ".tif", ".tiff", ".web
     help="turn the tool by the map's Jacobian (the paper), or by the rigid part only (round objects)",
 )
 @click.option("--keep-z/--no-keep-z", default=True, show_default=True, help="objects stay on the table: no vertical re-targeting")
+@click.option(
+    "--anchor-m",
+    type=click.FloatRange(0.0, 0.3),
+    default=0.0,
+    show_default=True,
+    help="the demonstration within this of a tag moves as that tag moved (0: the tags' points alone, the paper's)",
+)
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="write the paper's views to this PNG")
 @click.option("--timing", is_flag=True, help="print the milliseconds of each stage on stderr")
 @click.option(
@@ -70,6 +77,7 @@ def transport_cmd(
     offset_frame,
     orientation,
     keep_z,
+    anchor_m,
     plot_path,
     timing,
     arm,
@@ -100,7 +108,13 @@ def transport_cmd(
             if d.meta.get("damage"):
                 click.echo(d.meta["damage"], err=True)
         opts = Options(
-            linear=linear, keep_z=keep_z, offset_frame=offset_frame, orientation=orientation, speed=speed, rate=out_rate
+            linear=linear,
+            keep_z=keep_z,
+            offset_frame=offset_frame,
+            orientation=orientation,
+            anchor_m=anchor_m,
+            speed=speed,
+            rate=out_rate,
         )
         demo, scores = choose_demo(loaded, targets, opts)
         if len(loaded) > 1:

@@ -122,6 +122,13 @@ class Options:
     # the GP on the residual (the method); False: the linear part alone (an ablation of the
     # evaluation: the GP is still fitted, for the uncertainty preflight reads)
     residual: bool = True
+    # anchors: the demonstration within anchor_m (m) of a source tag moves as that tag moved.
+    # Its samples there (one every ANCHOR_SPACING_M along the path, each to its nearest tag)
+    # join the GP's points, re-targeted as the tag's own point is (offset_frame, keep_z), so
+    # the GP interpolates only between the objects. 0: the tags' points alone (the paper's).
+    # With two objects that moved apart (swapped cups) one point each leaves the path 1-2 cm
+    # off its object where the cables wind 6-9 cm from it (docs/physics.md, "Anchors")
+    anchor_m: float = 0.0
 
 
 @dataclass
@@ -195,6 +202,31 @@ def nearest_samples(demo_pos: np.ndarray, pairs: list[tuple[Keypoint, Keypoint]]
     if len(tags) * len(demo_pos) <= 400_000:
         return np.argmin(((demo_pos[None, :, :] - tags[:, None, :]) ** 2).sum(-1), axis=1)
     return np.asarray(cKDTree(demo_pos).query(tags)[1])
+
+
+ANCHOR_SPACING_M = 0.02  # anchors along the path: twice merge_m, so that they are not merged
+
+
+def anchor_samples(demo_pos: np.ndarray, pairs: list[tuple[Keypoint, Keypoint]], radius: float) -> tuple[list[int], np.ndarray]:
+    """The demonstration samples within `radius` of a source tag, each given to its nearest
+    tag, one every ANCHOR_SPACING_M along the path: (pair index per anchor, sample indices)."""
+    if radius <= 0 or not pairs:
+        return [], np.zeros(0, dtype=int)
+    tags = np.array([np.asarray(ks.position, dtype=float) for ks, _ in pairs])
+    d = np.linalg.norm(demo_pos[:, None, :] - tags[None, :, :], axis=2)
+    owner = np.argmin(d, axis=1)
+    near = d[np.arange(len(demo_pos)), owner] < radius
+    which: list[int] = []
+    idx: list[int] = []
+    last: dict[int, np.ndarray] = {}
+    for k in np.nonzero(near)[0]:
+        o = int(owner[k])
+        if o in last and np.linalg.norm(demo_pos[k] - last[o]) < ANCHOR_SPACING_M:
+            continue
+        last[o] = demo_pos[k]
+        which.append(o)
+        idx.append(int(k))
+    return which, np.array(idx, dtype=int)
 
 
 def retarget(
@@ -313,8 +345,16 @@ def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) 
     Sg, Tg = merge_close(S, T, opts.merge_m)
     if len(Sg) < len(S):
         notes.append(f"{len(S) - len(Sg)} keypoint(s) re-target within {opts.merge_m * 1000:.0f} mm of another: merged")
+    anisotropic = opts.anisotropic
+    if opts.anchor_m > 0:
+        which, idx = anchor_samples(demo.pos, pairs, opts.anchor_m)
+        if len(idx):
+            Sa, Ta = retarget(demo.pos, [pairs[o] for o in which], opts, lin.R if opts.linear_from == "tags" else None, idx)
+            Sg, Tg = merge_close(np.vstack([Sg, Sa]), np.vstack([Tg, Ta]), opts.merge_m)
+        if anisotropic is None:  # by the keypoints measured, not the anchors (which span no new direction)
+            anisotropic = len(pairs) >= gp.ANISOTROPIC_MIN_POINTS
     gS = lin(Sg)
-    hyper = gp.fit(gS, Tg - gS, opts.length_scale_bounds, opts.noise, opts.anisotropic)
+    hyper = gp.fit(gS, Tg - gS, opts.length_scale_bounds, opts.noise, anisotropic)
     model = gp.ResidualGP(gS, Tg - gS, hyper)
     t1 = time.perf_counter()
 
@@ -333,8 +373,9 @@ def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) 
         # A folded map (swapped or crowded targets: the paper's swapped stacking) is still a
         # smooth path; only the orientation from its Jacobian loses its meaning there (see
         # below). Preflight judges the motion that results.
-        w = model.kx(g[folded]).sum(0)
-        near = [pairs[i][0].label for i in np.argsort(-w)[: min(2, len(pairs))]]
+        tags = np.array([np.asarray(ks.position, dtype=float) for ks, _ in pairs])
+        d = np.linalg.norm(demo.pos[folded][:, None, :] - tags[None], axis=2).min(0)  # the GP's points need not be at a tag
+        near = [pairs[i][0].label for i in np.argsort(d)[: min(2, len(pairs))]]
         notes.append(
             f"the map folds over (det J <= 0) at {len(folded)} of {len(det)} samples, first at sample {folded[0]} "
             f"(t = {demo.t[folded[0]]:.2f} s), near {', '.join(near)}: orientations there are the rotation nearest to "
