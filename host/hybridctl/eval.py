@@ -440,7 +440,7 @@ def run_trial(trial: Trial, variant: str, demos: dict[str, Demo] | None = None, 
         recorded = load_keypoints(os.path.join(trial.recording, "keypoints.json"), trial=trial.target)
     else:
         demo = (demos or {}).get(trial.task) or taught(trial.task)
-    scene = Scene({k: np.array(o, dtype=float) for k, o in trial.scene.items()}, task.sizes)
+    scene = Scene({k: np.array(o, dtype=float) for k, o in trial.scene.items()}, task.sizes, task.heights)
     speed = trial.extra.get("speed")
     world = ls.Lockstep(
         task,

@@ -43,6 +43,7 @@ class Tag:
     name: str
     size_m: float
     offset_m: np.ndarray
+    height_m: float = 0.0  # how far above the table the tag lies (on its object's top)
 
 
 @dataclass
@@ -116,6 +117,11 @@ class Task:
     def names(self) -> dict[int, str]:
         return {i: t.name for i, t in self.tags.items()}
 
+    @property
+    def heights(self) -> dict[int, float]:
+        """How far above the table each tag lies: on its object's top, as on the platform."""
+        return {i: t.height_m for i, t in self.tags.items()}
+
     def tag_by_name(self, name: str) -> Tag:
         for t in self.tags.values():
             if t.name == name:
@@ -140,6 +146,9 @@ class _Tag(BaseModel):
     name: str | None = None
     size_m: Annotated[float, Field(ge=0.005, le=0.5)]
     offset_m: Vec3 = [0.0, 0.0, 0.0]
+    # how far above the table the tag lies: on its object's top (the platform's cups carry
+    # theirs there, platform.md); the look checks the tag's height against table_z plus this
+    height_m: float = _lim(0.0, 0.5, 0.0)
 
 
 class _Workspace(BaseModel):
@@ -362,7 +371,7 @@ def load(path_or_name: str) -> Task:
         if not k.isdigit() or not 0 <= int(k) <= MAX_TAG_ID:
             raise TaskError(f"{path} [tags.{k}]: tag keys are AprilTag ids, whole numbers 0..{MAX_TAG_ID} (tag36h11: 0..586)")
         tid = int(k)
-        tags[tid] = Tag(tid, v.name or f"tag{tid}", v.size_m, np.array(v.offset_m, dtype=float))
+        tags[tid] = Tag(tid, v.name or f"tag{tid}", v.size_m, np.array(v.offset_m, dtype=float), v.height_m)
     names = [t.name for t in tags.values()]
     if len(set(names)) != len(names):
         raise TaskError(f"{path} [tags]: two tags are named alike ({', '.join(names)}); give each its own name")

@@ -249,21 +249,28 @@ def test_detect_cli_on_images_with_intrinsics_matches_the_truth(tmp_path):
 
 
 def test_detect_cli_synthetic_scene_in_the_robot_frame(tmp_path):
+    # the task's tags lie on its cups' tops (height_m 0.07 and 0.09), where the look checks them
     spec = _one_tag_scene(size=0.03, tag_id=13)
+    spec.tags[0].T[2, 3] = 0.07
     spec.tags.append(SceneTag(14, 0.03, spec.tags[0].T.copy()))
-    spec.tags[1].T[:3, 3] = [0.45, -0.06, 0.0]
+    spec.tags[1].T[:3, 3] = [0.45, -0.06, 0.09]
     path = tmp_path / "scene.json"
     path.write_text(json.dumps(spec.to_dict()))
     r = _cli("detect", "--camera", "synthetic", str(path), "--task", "stack_quick", "--json")
     assert r.returncode == 0, r.stderr
     got = {k["tag_id"]: np.array(k["position_m"]) for k in json.loads(r.stdout)}
-    assert float(np.linalg.norm(got[13] - [0.52, 0.03, 0.0])) < 0.003
-    assert float(np.linalg.norm(got[14] - [0.45, -0.06, 0.0])) < 0.003
+    assert float(np.linalg.norm(got[13] - [0.52, 0.03, 0.07])) < 0.003
+    assert float(np.linalg.norm(got[14] - [0.45, -0.06, 0.09])) < 0.003
     # the keypoint file is what `hybridctl transport --targets` reads
     from hybridctl.transport.io import load_keypoints
 
     (tmp_path / "kp.json").write_text(r.stdout)
     assert [k.tag_id for k in load_keypoints(str(tmp_path / "kp.json"))] == [13, 14]
+    # on the table instead, the look says where they were expected
+    spec.tags[0].T[2, 3] = 0.0
+    path.write_text(json.dumps(spec.to_dict()))
+    r = _cli("detect", "--camera", "synthetic", str(path), "--task", "stack_quick", "--json")
+    assert r.returncode != 0 and "from its object's top (70 mm above the table)" in r.stderr and "height_m" in r.stderr
 
 
 def test_commands_without_a_camera_say_so_and_fail(tmp_path):

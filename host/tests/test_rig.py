@@ -217,15 +217,19 @@ def test_detection_process_matches_detection_in_thread():
         cam = ArmCamera(robot, demo_scene(task))
         cam.noise_std = cam.blur_px = 0.0
         cfg = DetectConfig.of(task, expected=False)
+        # two children: a worker tracks its stream (TagTracker), so its second look at the
+        # same image is seeded by its first and may differ by a fraction of a millimetre
         w = DetectionProcess(WorkerConfig(cfg, cam.intr, EE_T_CAM))
+        w2 = DetectionProcess(WorkerConfig(cfg, cam.intr, EE_T_CAM))
         try:
             t_us, pose, frame = cam.frame()  # a render request, made into an image in the child
             got = w.detect(t_us, pose, frame)
             img = frame.image()
-            from_image = w.detect(t_us, pose, ImageFrame(img))
+            from_image = w2.detect(t_us, pose, ImageFrame(img))
         finally:
             w.close()
-        assert w.proc.returncode == 0
+            w2.close()
+        assert w.proc.returncode == 0 and w2.proc.returncode == 0
         want = keypoints_from_frames([(img, t_us, pose)], cam.intr, TagDetector(), cfg, EE_T_CAM)
         assert sorted(k[0] for k in got) == sorted(k.tag_id for k in want) == [13, 14]
         for (tid, p, _q), (tid2, p2, _q2) in zip(sorted(got, key=lambda k: k[0]), sorted(from_image, key=lambda k: k[0])):

@@ -65,11 +65,20 @@ class DetectConfig:
     expected: list[int] | None = None
     table_z: float | None = None
     family: str = "tag36h11"
+    heights: dict[int, float] = field(default_factory=dict)  # a tag's height above the table (on its object)
 
     @staticmethod
     def of(task, expected: bool = True) -> DetectConfig:
         """A task's tags; `expected`: every one of them must be seen."""
-        return DetectConfig(task.sizes, task.names, task.offsets, None, sorted(task.tags) if expected else None, task.table_z)
+        return DetectConfig(
+            task.sizes,
+            task.names,
+            task.offsets,
+            None,
+            sorted(task.tags) if expected else None,
+            task.table_z,
+            heights=task.heights,
+        )
 
     @staticmethod
     def stream(task) -> DetectConfig:
@@ -478,17 +487,20 @@ def keypoints_from_frames(
             avg = average(dets, len(frames))
             out += to_keypoints([avg], np.eye(4), names, offsets)
             if table_z is not None:
-                _check_on_table(avg, items, ee_T_cam, table_z, table_tol_m)
+                _check_on_table(avg, items, ee_T_cam, table_z, table_tol_m, cfg.heights.get(avg.tag_id, 0.0))
         else:
             out += to_keypoints([average([d for d, _ in items], len(frames))], None, names, offsets)
     return out
 
 
-def _check_on_table(avg: Averaged, items, ee_T_cam: np.ndarray, table_z: float, tol: float) -> None:
+def _check_on_table(avg: Averaged, items, ee_T_cam: np.ndarray, table_z: float, tol: float, height: float = 0.0) -> None:
     """A tag of the wrong configured size is seen at the right bearing but the wrong
-    distance (distance scales with the size), so it floats above or sinks below the table.
-    The size that puts it on the table is the scale along the camera ray that does."""
+    distance (distance scales with the size), so it floats above or sinks below the table
+    (or the top of its object, `height` above it). The size that puts it there is the scale
+    along the camera ray that does."""
     z = float(avg.T[2, 3])
+    where = "the table" if height == 0 else f"its object's top ({height * 1000:.0f} mm above the table)"
+    table_z = table_z + height
     if abs(z - table_z) <= tol:
         return
     d, pose = items[0]
@@ -496,9 +508,9 @@ def _check_on_table(avg: Averaged, items, ee_T_cam: np.ndarray, table_z: float, 
     ray = base_T_cam[:3, :3] @ d.T[:3, 3]  # camera-to-tag in the base frame at the detection's size
     cz = float(base_T_cam[2, 3])
     k = (table_z - cz) / float(ray[2]) if abs(float(ray[2])) > 1e-9 else float("nan")
-    hint = f"; a tag of {d.size_m * k * 1000:.1f} mm would be on the table" if k > 0 else ""
+    hint = f"; a tag of {d.size_m * k * 1000:.1f} mm would be on {where}" if k > 0 else ""
     raise PerceptionError(
-        f"tag {avg.tag_id} is seen {(z - table_z) * 1000:+.0f} mm from the table (z = {z:.3f} m, table_z = {table_z:.3f} m) "
+        f"tag {avg.tag_id} is seen {(z - table_z) * 1000:+.0f} mm from {where} (z = {z:.3f} m, expected {table_z:.3f} m) "
         f"with size_m = {d.size_m}{hint}. Measure the black square of the printed tag and fix size_m in the task config "
-        "(or check the hand-eye calibration and table_z)."
+        "(or check the hand-eye calibration, table_z and the tag's height_m)."
     )

@@ -333,8 +333,7 @@ class Lockstep:
         """To the task's look pose; the tags detected in a few rendered frames of the objects
         where the physics has them (rig.py's look_and_detect, on the simulated clock)."""
         self.move_to(self.task.look_pos, DOWN, LOOK_SPEED_M_S)
-        for tid, name in self.names.items():
-            self.seen.now[tid] = np.array(self.world.xy_yaw(name))
+        self.seen.observe(self.world, self.names)
         p, q = self.tcp_pose()
         T = np.eye(4)
         T[:3, :3] = quat_to_matrix(q)

@@ -777,6 +777,19 @@ class PhysicsWorld:
             self.model.body_quat[b.id] = wxyz
         self.mj.mj_forward(self.model, self.data)
 
+    def top_z(self, name: str) -> float:
+        """The height of an object's top (where the platform's tags are: platform.md), as it
+        stands or is held now: the end of its axis that is up; a flat marker's own."""
+        spec = next((o for o in self.spec.objects if o.name == name), None)
+        b = self.model.body(name).id
+        p = self.data.xpos[b]
+        up = self.data.xmat[b].reshape(3, 3)[:, 2]
+        if isinstance(spec, CylinderSpec):
+            return float(p[2] + abs(up[2]) * spec.height_m / 2)  # its origin is its centre
+        if isinstance(spec, CupSpec):
+            return float(p[2] + up[2] * spec.height_m)  # its origin is its base
+        return float(p[2])
+
     def xy_yaw(self, name: str) -> tuple[float, float, float]:
         """Where an object is on the table: x, y and its turn about the vertical (deg)."""
         b = self.model.body(name).id

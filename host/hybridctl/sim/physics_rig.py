@@ -9,8 +9,8 @@ What changes against the kinematic rig (sim/rig.py), and what does not:
   is held by the task's Cartesian impedance to what the Panda commands (the target it
   interpolates in a run, its position in teaching), and the poses the host reads are the
   physics flange's, tool point added: what the arm and the objects push back is in them.
-- The camera sees the tags where the objects are in the physics, now (a tag lies on the
-  table under its object, turned with it: the renderer has no occlusion).
+- The camera sees the tags where the objects are in the physics, now: each on its object's
+  top, as the platform's are (platform.md), turned with it (the renderer has no occlusion).
 - The demonstrator plans its moves from where the objects were when it started, as a
   person would, not from where the arm has pushed them since.
 - After each run the task's judge (its [sim] outcome, sim/outcomes.py) says what happened.
@@ -38,7 +38,7 @@ from .arm import HOME, SimPanda
 from .coupling import PhysicsBus
 from .physics import CupSpec, CylinderSpec, MarkerSpec, PhysicsWorld, WallsSpec, WorldSpec
 from .rig import SimRig
-from .scene import Scene
+from .scene import TABLE_Z, Scene
 
 WATCH_EVERY_S = 0.02  # how often the outcomes' Watch looks at the objects (physics time)
 
@@ -163,19 +163,35 @@ class PhysicsPanda(SimPanda):
 
 
 class LiveScene(Scene):
-    """The scene as the physics has it now: each tag under its object, turned with it."""
+    """The scene as the physics has it now: each tag on its object's top (`heights` above
+    the table, as `observe` last saw it), turned with it."""
 
     def __init__(self, base: Scene) -> None:
-        super().__init__({k: v.copy() for k, v in base.objects.items()}, base.sizes)
+        super().__init__({k: v.copy() for k, v in base.objects.items()}, base.sizes, dict(base.heights))
         self.now: dict[int, np.ndarray] = {k: v.copy() for k, v in base.objects.items()}
+        self.top: dict[int, float] = dict(base.heights)
+
+    def set(self, scene: Scene) -> None:
+        """A new scene, its objects at rest where it puts them."""
+        self.objects = {k: v.copy() for k, v in scene.objects.items()}
+        self.now = {k: v.copy() for k, v in scene.objects.items()}
+        self.heights = dict(scene.heights)
+        self.top = dict(scene.heights)
+
+    def observe(self, world: PhysicsWorld, names: dict[int, str]) -> None:
+        """Where the physics has each tag's object now: its place and turn, and its top."""
+        for tid, name in names.items():
+            self.now[tid] = np.array(world.xy_yaw(name))
+            self.top[tid] = world.top_z(name) - TABLE_Z
 
     def tag_pose(self, tag_id: int) -> np.ndarray:
-        saved = self.objects[tag_id]
+        saved, saved_h = self.objects[tag_id], self.heights
         self.objects[tag_id] = self.now[tag_id]
+        self.heights = self.top
         try:
             return super().tag_pose(tag_id)
         finally:
-            self.objects[tag_id] = saved
+            self.objects[tag_id], self.heights = saved, saved_h
 
 
 class PhysicsRig(SimRig):
@@ -217,8 +233,7 @@ class PhysicsRig(SimRig):
         w = self.world
         q = w.data.xquat[w.flange]  # w x y z
         self.robot.flange = (np.array(w.data.xpos[w.flange]), np.array([q[1], q[2], q[3], q[0]]), t_wall_s * 1e6)
-        for tid, name in self.names.items():
-            self.seen.now[tid] = np.array(w.xy_yaw(name))
+        self.seen.observe(w, self.names)
         truth = []
         for o in w.spec.objects:
             b = w.model.body(o.name).id
@@ -237,8 +252,7 @@ class PhysicsRig(SimRig):
             self.world.still()
             for name, place in object_places(self.task, scene).items():
                 self.world.put(name, *place)
-            self.seen.objects = {k: v.copy() for k, v in scene.objects.items()}
-            self.seen.now = {k: v.copy() for k, v in scene.objects.items()}
+            self.seen.set(scene)
             self.watch = judges.Watch()
             self._t_watch = -1.0
             self._since = (self.bus.steps, self.bus.skipped)

@@ -111,17 +111,19 @@ class SceneSpec:
 
 @dataclass
 class Scene:
-    """Objects by tag id: (x, y, yaw in degrees) on the table."""
+    """Objects by tag id: (x, y, yaw in degrees) on the table; each tag `heights` above it
+    (on its object's top, the task's height_m: 0, on the table, where not given)."""
 
     objects: dict[int, np.ndarray]
     sizes: dict[int, float]
+    heights: dict[int, float] = field(default_factory=dict)
 
     def tag_pose(self, tag_id: int) -> np.ndarray:
         x, y, yaw = self.objects[tag_id]
         T = np.eye(4)
-        # lying on the table, its z axis into the table (away from a camera above)
+        # lying flat, its z axis down (away from a camera above)
         T[:3, :3] = rot_z(yaw) @ np.diag([1.0, -1.0, -1.0])
-        T[:3, 3] = [x, y, TABLE_Z]
+        T[:3, 3] = [x, y, TABLE_Z + self.heights.get(tag_id, 0.0)]
         return T
 
     def tags(self) -> list[SceneTag]:
@@ -224,7 +226,7 @@ def step_quat(step) -> np.ndarray:
 
 
 def demo_scene(task: Task) -> Scene:
-    return Scene({k: v.copy() for k, v in task.sim_scene.items()}, task.sizes)
+    return Scene({k: v.copy() for k, v in task.sim_scene.items()}, task.sizes, task.heights)
 
 
 def random_scene(task: Task, rng: np.random.Generator) -> Scene:
@@ -238,13 +240,13 @@ def random_scene(task: Task, rng: np.random.Generator) -> Scene:
             R = rot_z(yaw)[:2, :2]
             objs = {k: np.array([*(R @ (o[:2] - c) + c + shift), o[2] + yaw]) for k, o in base.objects.items()}
             if all(np.all(o[:2] >= lo - 0.05) and np.all(o[:2] <= hi + 0.05) for o in objs.values()):
-                return Scene(objs, task.sizes)
+                return Scene(objs, task.sizes, task.heights)
         raise RuntimeError("could not place the rigid scene in the random box: widen [sim] random_low/high")
     for _ in range(1000):
         objs = {k: np.array([*rng.uniform(lo, hi), rng.uniform(-60, 60)]) for k in task.tags}
         pts = [o[:2] for o in objs.values()]
         if all(np.linalg.norm(a - b) >= task.sim_min_separation_m for i, a in enumerate(pts) for b in pts[i + 1 :]):
-            return Scene(objs, task.sizes)
+            return Scene(objs, task.sizes, task.heights)
     raise RuntimeError("could not place the objects apart: lower [sim] min_separation_m or widen the box")
 
 
