@@ -112,6 +112,30 @@ def test_a_transported_trial_has_the_demonstrations_objects_and_table_where_its_
     assert R.world_of(R.SCENES["push_red"], kp8, R.IDENTIFIED)[1] == R.world_of(R.SCENES["push_red"], kp, R.IDENTIFIED)[1]
 
 
+def test_a_transported_trial_can_be_replayed_with_another_transport(seed_dir):
+    """`options` change the paper's settings for the transported trials (`hybridctl replay
+    --orientation rigid --anchor-m 0.12`, the `stack` task's): in a swapped trial the tool
+    keeps the recording's orientation and the path near each cup follows it within a
+    millimetre, where the paper's map leaves it centimetres off."""
+    demo, kp = R.load(seed_dir, "stack_two")
+    paper, kp10 = R.transported(seed_dir, "stack_two", "target_10", demo, kp)
+    ours, _ = R.transported(seed_dir, "stack_two", "target_10", demo, kp, {"orientation": "rigid", "anchor_m": 0.12})
+    assert np.allclose(
+        ours["orientation_wxyz"], demo["orientation_wxyz"] / np.linalg.norm(demo["orientation_wxyz"], axis=1)[:, None]
+    )
+    src = {k["tag_id"]: np.array(k["position_m"]) for k in kp["source_keypoints"]}
+    tgt = {k["tag_id"]: np.array(k["position_m"]) for k in kp10["source_keypoints"]}
+    for tid in (13, 14):
+        near = np.linalg.norm(demo["position_m"] - src[tid], axis=1) < 0.10
+        shift = tgt[tid] - src[tid]
+        shift[2] = 0.0
+        off = {
+            n: np.linalg.norm((m["position_m"] - demo["position_m"] - shift)[near], axis=1).max()
+            for n, m in (("paper", paper), ("ours", ours))
+        }
+        assert off["ours"] < 1e-3 < 0.01 < off["paper"], (tid, off)
+
+
 def test_the_replay_cli_reports_and_writes_recordings(seed_dir, tmp_path):
     from click.testing import CliRunner
 

@@ -145,10 +145,24 @@ def eval_cmd(protocols, trials, variants, scenes_file, seed, data_dir, out, work
     show_default=True,
     help="the arm identified from these recordings (tools/identify_arm.py), or issue 15's",
 )
+@click.option(
+    "--orientation",
+    type=click.Choice(["jacobian", "rigid"]),
+    default="jacobian",
+    show_default=True,
+    help="the transported trials' tool orientation: the map's Jacobian (the paper's), or the rigid part's",
+)
+@click.option(
+    "--anchor-m",
+    type=click.FloatRange(0.0, 0.3),
+    default=0.0,
+    show_default=True,
+    help="the transported trials: the demonstration within this of a tag moves with it (0: the paper's map)",
+)
 @click.option("--workers", type=click.IntRange(1, 64), default=1, show_default=True, help="replays in parallel processes")
 @click.option("--json", "as_json", is_flag=True, help="print the reports as JSON lines")
 @errors_as_click(_eval_types)
-def replay_cmd(data_dir, tasks, out_dir, trials, arm, workers, as_json):
+def replay_cmd(data_dir, tasks, out_dir, trials, arm, orientation, anchor_m, workers, as_json):
     """Replay the platform's own demonstrations on the physics rig.
 
     Each recording is played open loop in its own scene (the objects where the platform's
@@ -185,7 +199,7 @@ def replay_cmd(data_dir, tasks, out_dir, trials, arm, workers, as_json):
                 os.makedirs(out_dir, exist_ok=True)
                 path = os.path.join(out_dir, f"{t}-{c or 'source'}-replay.mcap")
             jobs.append((data_dir, t, c, path))
-    run = functools.partial(_replay_one, arm=arm)
+    run = functools.partial(_replay_one, arm=arm, options={"orientation": orientation, "anchor_m": anchor_m})
     if workers > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(workers) as pool:
             results = pool.map(run, jobs)
@@ -202,15 +216,15 @@ def replay_cmd(data_dir, tasks, out_dir, trials, arm, workers, as_json):
     sys.exit(0 if done == len(jobs) else 1)
 
 
-def _replay_one(job: tuple[str, str, str | None, str | None], arm: str) -> dict:
+def _replay_one(job: tuple[str, str, str | None, str | None], arm: str, options: dict | None = None) -> dict:
     from ..sim import replay as R
 
     data_dir, task, target, path = job
     params = R.ARMS[arm]
     if path:
-        rep = R.write_recording(data_dir, task, path, params, target=target)
+        rep = R.write_recording(data_dir, task, path, params, target=target, options=options)
     else:
-        rep = R.replay(data_dir, task, params, target=target)
+        rep = R.replay(data_dir, task, params, target=target, options=options)
     return {
         "task": task,
         "trial": target or "source",

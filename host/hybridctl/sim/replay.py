@@ -217,19 +217,20 @@ def load(seed_dir: str, task: str) -> tuple[dict[str, np.ndarray], dict]:
 
 
 def transported(
-    seed_dir: str, task: str, target: str, demo: dict[str, np.ndarray], kp: dict
+    seed_dir: str, task: str, target: str, demo: dict[str, np.ndarray], kp: dict, options: dict | None = None
 ) -> tuple[dict[str, np.ndarray], dict]:
-    """The recording transported to one of its trials (the paper's settings), and that trial's
-    keypoints in the place of the source's: what `replay(target=...)` replays. The source's
-    stay beside them (`scene_keypoints`): the objects' heights and the table are the
-    demonstration's (`world_of`)."""
+    """The recording transported to one of its trials (the paper's settings, or those
+    `options` change: transport.Options fields), and that trial's keypoints in the place of
+    the source's: what `replay(target=...)` replays. The source's stay beside them
+    (`scene_keypoints`): the objects' heights and the table are the demonstration's
+    (`world_of`)."""
     folder = os.path.join(seed_dir, task)
     trials = {t["trial"]: t["keypoints"] for t in kp.get("targets", [])}
     if target not in trials:
         raise ValueError(f"{task} has no trial {target!r}: its trials are {', '.join(sorted(trials)) or 'none'}")
     src = load_keypoints(os.path.join(folder, "keypoints.json"), source=True)
     d = load_demo(os.path.join(folder, "demo.npz"), src, rate=RATE_HZ)
-    res = transport(d, load_keypoints(os.path.join(folder, "keypoints.json"), trial=target), Options())
+    res = transport(d, load_keypoints(os.path.join(folder, "keypoints.json"), trial=target), Options(**(options or {})))
     out = dict(demo)
     out["position_m"] = np.asarray(res.demo_pos, dtype=float)
     out["orientation_wxyz"] = np.asarray(res.demo_quat, dtype=float)[:, [3, 0, 1, 2]]
@@ -479,6 +480,7 @@ def replay(
     early_stop: bool = False,
     target: str | None = None,
     carry: Carry | None = None,
+    options: dict | None = None,
 ) -> Report:
     """Replay one seed demonstration on the physics; `record(t_s, world, bus)` is called every
     RECORD_S of it (to write a recording). With `early_stop` (an identification's many
@@ -487,14 +489,15 @@ def replay(
     demonstration is first transported to that trial's keypoints with the paper's settings
     (transport.Options()'s defaults: a translation, the offsets kept in the world frame) and
     the objects stand where the platform's camera saw them in that trial: the recorded trials
-    as the platform ran them, on the physics. With `carry` (item 5's lift) the recording gives
+    as the platform ran them, on the physics (`options`: transport.Options fields to change,
+    for another transport of the same trials). With `carry` (item 5's lift) the recording gives
     way to the scripted carry and hold once it has its object held `carry.lift_m` up; the
     report's `carry` says how that went."""
     params = params or IDENTIFIED
     scene = SCENES[task]
     demo, kp = load(seed_dir, task)
     if target is not None:
-        demo, kp = transported(seed_dir, task, target, demo, kp)
+        demo, kp = transported(seed_dir, task, target, demo, kp, options)
     spec, table = world_of(scene, kp, params)
     w = PhysicsWorld(spec)
     apply_params(w, params)
@@ -868,7 +871,9 @@ def current_mismatch(rep: Report) -> float:
     return float(np.mean(diffs)) / CURRENT_LIMIT
 
 
-def write_recording(seed_dir: str, task: str, path: str, params: Params | None = None, target: str | None = None) -> Report:
+def write_recording(
+    seed_dir: str, task: str, path: str, params: Params | None = None, target: str | None = None, options: dict | None = None
+) -> Report:
     """Replay and record: the commanded tool point (/tool/target) and the flange's tool point
     as the physics has it (/tool/pose), the cables' pulled lengths and tensions
     (/tendon/state), each object's pose in the simulated world (/sim/objects/<name>: its
@@ -906,7 +911,7 @@ def write_recording(seed_dir: str, task: str, path: str, params: Params | None =
             rec.pose(t_ns, w.data.xpos[b], [qo[1], qo[2], qo[3], qo[0]], topic=GROUND_TRUTH + o.name)
 
     try:
-        rep = replay(seed_dir, task, params, record=record, target=target)
+        rep = replay(seed_dir, task, params, record=record, target=target, options=options)
         rec.event(
             epoch + int(rep.sim_s * 1e9), source="sim", event="outcome", ok=rep.ok, reason=rep.verdict, summary=rep.summary()
         )

@@ -376,13 +376,19 @@ def transport(demo: Demo, targets: list[Keypoint], opts: Options | None = None) 
         tags = np.array([np.asarray(ks.position, dtype=float) for ks, _ in pairs])
         d = np.linalg.norm(demo.pos[folded][:, None, :] - tags[None], axis=2).min(0)  # the GP's points need not be at a tag
         near = [pairs[i][0].label for i in np.argsort(d)[: min(2, len(pairs))]]
-        notes.append(
+        where = (
             f"the map folds over (det J <= 0) at {len(folded)} of {len(det)} samples, first at sample {folded[0]} "
-            f"(t = {demo.t[folded[0]]:.2f} s), near {', '.join(near)}: orientations there are the rotation nearest to "
-            "the map's Jacobian. If the targets are not swapped on purpose, check the tag ids; for round objects, "
-            "orientation = rigid; for oriented objects that turned (walls), offset_frame = tag (--offset-frame tag), "
-            "which turns each keypoint's offset with its tag."
+            f"(t = {demo.t[folded[0]]:.2f} s), near {', '.join(near)}"
         )
+        if opts.orientation == "rigid":
+            notes.append(f"{where}: the tool keeps the rigid orientation there (orientation = rigid), as everywhere.")
+        else:
+            notes.append(
+                f"{where}: orientations there are the rotation nearest to "
+                "the map's Jacobian. If the targets are not swapped on purpose, check the tag ids; for round objects, "
+                "orientation = rigid; for oriented objects that turned (walls), offset_frame = tag (--offset-frame tag), "
+                "which turns each keypoint's offset with its tag."
+            )
     # proj_SO(3)(F R) = proj_SO(3)(F) R for a rotation R, so the projection runs on F
     # (near the identity) and the rotations are composed as quaternions
     q_lin = matrix_to_quat(lin.R[None])[0]
