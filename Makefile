@@ -19,8 +19,10 @@ $(WASM): package.json
 	npm install --no-package-lock --no-audit --no-fund --silent
 	@touch $@
 
+# the platform's stacking on the physics rig, judged by where the cups end (5 runs, ~5 min);
+# `hybridctl demo` alone is the kinematic rig's quick one (real MicroPython behind a pty)
 demo: $(STAMP)
-	$(VENV)/bin/hybridctl demo --out demo-out
+	$(VENV)/bin/hybridctl demo --physics --task stack --out demo-out
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
