@@ -38,7 +38,7 @@ from .arm import HOME, SimPanda
 from .coupling import PhysicsBus
 from .physics import CupSpec, CylinderSpec, MarkerSpec, PhysicsWorld, WallsSpec, WorldSpec
 from .rig import SimRig
-from .scene import TABLE_Z, Scene
+from .scene import TABLE_Z, Scene, flat_tag_pose
 
 WATCH_EVERY_S = 0.02  # how often the outcomes' Watch looks at the objects (physics time)
 
@@ -185,13 +185,8 @@ class LiveScene(Scene):
             self.top[tid] = world.top_z(name) - TABLE_Z
 
     def tag_pose(self, tag_id: int) -> np.ndarray:
-        saved, saved_h = self.objects[tag_id], self.heights
-        self.objects[tag_id] = self.now[tag_id]
-        self.heights = self.top
-        try:
-            return super().tag_pose(tag_id)
-        finally:
-            self.objects[tag_id], self.heights = saved, saved_h
+        x, y, yaw = self.now[tag_id]  # read, not swapped in: the camera's thread asks while the physics' observes
+        return flat_tag_pose(x, y, yaw, TABLE_Z + self.top.get(tag_id, 0.0))
 
 
 class PhysicsRig(SimRig):

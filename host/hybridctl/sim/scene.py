@@ -109,6 +109,14 @@ class SceneSpec:
         return d
 
 
+def flat_tag_pose(x: float, y: float, yaw_deg: float, z: float) -> np.ndarray:
+    """A tag lying flat at (x, y, z), turned yaw_deg, its z axis down (away from a camera above)."""
+    T = np.eye(4)
+    T[:3, :3] = rot_z(yaw_deg) @ np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [x, y, z]
+    return T
+
+
 @dataclass
 class Scene:
     """Objects by tag id: (x, y, yaw in degrees) on the table; each tag `heights` above it
@@ -120,11 +128,7 @@ class Scene:
 
     def tag_pose(self, tag_id: int) -> np.ndarray:
         x, y, yaw = self.objects[tag_id]
-        T = np.eye(4)
-        # lying flat, its z axis down (away from a camera above)
-        T[:3, :3] = rot_z(yaw) @ np.diag([1.0, -1.0, -1.0])
-        T[:3, 3] = [x, y, TABLE_Z + self.heights.get(tag_id, 0.0)]
-        return T
+        return flat_tag_pose(x, y, yaw, TABLE_Z + self.heights.get(tag_id, 0.0))
 
     def tags(self) -> list[SceneTag]:
         return [SceneTag(i, self.sizes[i], self.tag_pose(i)) for i in self.objects]
