@@ -18,17 +18,36 @@ from hybridctl.task import load  # noqa: E402
 
 def test_the_camera_sees_the_tags_where_the_physics_has_the_objects():
     """Move the pulling task's cylinder in the physics: the detected keypoint follows it
-    (pupil-apriltags on the rendered frame), and the robot's reading is the physics flange's."""
+    (pupil-apriltags on the rendered frame), and the robot's reading is the physics flange's.
+    A tag is seen along its true bearing within a pixel; its distance, from its size in the
+    image, within one pixel of that size (the goal's 3 cm tag, 0.64 m away at the image's edge,
+    is 20 px across: 32 mm of range a pixel, where 17.5 mm along the ray is 6.5 mm sideways on
+    the table)."""
     task = load("pull")
     with PhysicsRig(task, demo_scene(task)) as rig:
         with rig.bus.lock:
             rig.world.put("object", 0.45, 0.10, 40.0)
         seen = {k.tag_id: k.position for k in rig.look_and_detect()}
         x, y, _ = rig.world.xy_yaw("object")
-        assert np.hypot(seen[14][0] - x, seen[14][1] - y) < 0.005, (seen[14], x, y)
         assert np.hypot(x - 0.45, y - 0.10) < 0.002  # it stood where it was put
-        gx, gy, _ = rig.world.xy_yaw("goal")
-        assert np.hypot(seen[0][0] - gx, seen[0][1] - gy) < 0.005
+        truth = rig.camera.truth_cam_T_tag()  # where the physics has the tags, in the camera's frame
+        cam_T_base = rig.camera.cam_T_base(rig.camera._where()[1])
+        fx = rig.camera.intr.fx
+        for tid, name in ((14, "object"), (0, "goal")):
+            t = truth[tid][:3, 3]
+            d = (cam_T_base @ np.r_[seen[tid], 1.0])[:3]
+            rng = float(np.linalg.norm(t))
+            u = t / rng
+            along = float((d - t) @ u)
+            sideways = float(np.linalg.norm((d - t) - along * u))
+            px = fx * task.sizes[tid] / rng  # the tag's width in the image
+            assert sideways < rng / fx, (name, sideways, rng / fx)
+            assert abs(along) < rng / px, (name, along, rng / px)
+        # the truth rendered is each tag on its object, the cylinder's on its top
+        for tid, name in ((14, "object"), (0, "goal")):
+            ox, oy, _ = rig.world.xy_yaw(name)
+            tag = rig.seen.tag_pose(tid)[:3, 3]
+            assert np.hypot(tag[0] - ox, tag[1] - oy) < 1e-9 and abs(tag[2] - rig.world.top_z(name)) < 1e-9, name
         # the reading is the physics flange plus the tool point, not the kinematic model's
         assert rig.robot.flange is not None
         p, _q, t_us = rig.robot.flange  # holding at the look pose: it moves by micrometres between the reads
