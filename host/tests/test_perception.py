@@ -61,6 +61,29 @@ def test_keypoint_accuracy_on_rendered_table_scenes(size, limit_mm):
     assert max(pos) <= 5 * limit_mm
 
 
+def test_a_tag_on_a_known_plane_is_put_where_its_ray_meets_it():
+    # the look in the base frame with the table's height known: each tag's range from its size in
+    # the image is the weak axis (a 3 cm tag, 20-40 px across: up to 5 mm off here); its bearing and
+    # the table's height put it within a fraction of a millimetre. Seeds the code was not tuned on
+    det = TagDetector()
+    err: dict[bool, list[float]] = {False: [], True: []}
+    for seed in range(9100, 9112):
+        spec = random_table_scene(np.random.default_rng(seed), {10 + k: 0.03 for k in range(3)}, in_base=True)
+        truth = {t.tag_id: t.T[:3, 3] for t in spec.tags}
+        for plane in (False, True):
+            kps, frame = detect(scene_camera(spec), DetectConfig(default_size=0.03, table_z=0.0, on_plane=plane), 5, detector=det)
+            assert frame == "panda_link0" and sorted(k.tag_id for k in kps) == sorted(truth)
+            for k in kps:
+                err[plane].append(float(np.linalg.norm(k.position - truth[k.tag_id])) * 1000)
+                if plane:
+                    assert 0.9 < k.extra["range_scale"] < 1.1 and k.extra["plane_z"] == 0.0
+                    assert abs(k.position[2]) < 1e-9
+    assert np.median(err[True]) < 0.3 and max(err[True]) < 1.0, err[True]
+    assert max(err[False]) > 2.0  # what the plane took away: the size's range error
+    # the plane is the table's only where the tag passes the table's check: a wrongly configured
+    # size is still refused by name (test_wrong_size_in_config_is_caught_by_the_table)
+
+
 def test_corners_follow_the_intrinsics_pixel_convention():
     # the AprilTag library's half-pixel offset is removed: corners land on the projection
     intr = Intrinsics()

@@ -19,15 +19,18 @@ from hybridctl.task import load  # noqa: E402
 def test_the_camera_sees_the_tags_where_the_physics_has_the_objects():
     """Move the pulling task's cylinder in the physics: the detected keypoint follows it
     (pupil-apriltags on the rendered frame), and the robot's reading is the physics flange's.
-    A tag is seen along its true bearing within a pixel; its distance, from its size in the
-    image, within one pixel of that size (the goal's 3 cm tag, 0.64 m away at the image's edge,
-    is 20 px across: 32 mm of range a pixel, where 17.5 mm along the ray is 6.5 mm sideways on
-    the table)."""
+    A tag is seen along its true bearing within a pixel, and, put where that bearing meets its
+    plane (the table, or its object's top: `perception.tags.on_plane`), within a pixel's worth
+    along the ray too. From its size in the image alone its range is far weaker: the goal's
+    3 cm tag, 0.64 m away at the image's edge, is 20 px across, 32 mm of range a pixel; it was
+    seen 17.5 mm along the ray, 6.5 mm sideways on the table. The keypoint says how far the
+    plane moved it."""
     task = load("pull")
     with PhysicsRig(task, demo_scene(task)) as rig:
         with rig.bus.lock:
             rig.world.put("object", 0.45, 0.10, 40.0)
-        seen = {k.tag_id: k.position for k in rig.look_and_detect()}
+        kps = rig.look_and_detect()
+        seen = {k.tag_id: k.position for k in kps}
         x, y, _ = rig.world.xy_yaw("object")
         assert np.hypot(x - 0.45, y - 0.10) < 0.002  # it stood where it was put
         truth = rig.camera.truth_cam_T_tag()  # where the physics has the tags, in the camera's frame
@@ -40,9 +43,11 @@ def test_the_camera_sees_the_tags_where_the_physics_has_the_objects():
             u = t / rng
             along = float((d - t) @ u)
             sideways = float(np.linalg.norm((d - t) - along * u))
-            px = fx * task.sizes[tid] / rng  # the tag's width in the image
             assert sideways < rng / fx, (name, sideways, rng / fx)
-            assert abs(along) < rng / px, (name, along, rng / px)
+            assert abs(along) < rng / fx, (name, along, rng / fx)
+        ext = {k.tag_id: k.extra for k in kps}
+        assert ext[0]["plane_z"] == 0.0 and ext[14]["plane_z"] == pytest.approx(task.heights[14])
+        assert 0.9 < ext[0]["range_scale"] < 1.1
         # the truth rendered is each tag on its object, the cylinder's on its top
         for tid, name in ((14, "object"), (0, "goal")):
             ox, oy, _ = rig.world.xy_yaw(name)

@@ -66,6 +66,10 @@ class DetectConfig:
     table_z: float | None = None
     family: str = "tag36h11"
     heights: dict[int, float] = field(default_factory=dict)  # a tag's height above the table (on its object)
+    # with the table's height known, each tag is put where its camera ray meets its plane (the table,
+    # or its object's top): its bearing is a pixel's worth, its range from its size in the image is
+    # tens of pixels' worth (`on_plane`)
+    on_plane: bool = True
 
     @staticmethod
     def of(task, expected: bool = True) -> DetectConfig:
@@ -363,6 +367,7 @@ def to_keypoints(
             "frames_used": a.used,
             "spread_mm": round(a.spread_mm, 3),
             "decision_margin": round(a.margin, 1),
+            **a.extra,
         }
         out.append(Keypoint(a.tag_id, p, q, (names or {}).get(a.tag_id), extra))
     return out
@@ -485,11 +490,42 @@ def keypoints_from_frames(
                 if pose is not None
             ]
             avg = average(dets, len(frames))
-            out += to_keypoints([avg], np.eye(4), names, offsets)
             if table_z is not None:
-                _check_on_table(avg, items, ee_T_cam, table_z, table_tol_m, cfg.heights.get(avg.tag_id, 0.0))
+                height = cfg.heights.get(avg.tag_id, 0.0)
+                _check_on_table(avg, items, ee_T_cam, table_z, table_tol_m, height)
+                if cfg.on_plane:
+                    cams = [(pose @ ee_T_cam)[:3, 3] for _d, pose in items if pose is not None]
+                    avg = on_plane(avg, dets, cams, table_z + height)
+            out += to_keypoints([avg], np.eye(4), names, offsets)
         else:
             out += to_keypoints([average([d for d, _ in items], len(frames))], None, names, offsets)
+    return out
+
+
+def on_plane(avg: Averaged, dets: list[Detection], cams: list[np.ndarray], plane_z: float) -> Averaged:
+    """The tag where each frame's camera ray through it meets the plane z = `plane_z`, averaged
+    as the detections were; its turn is the detections'. `dets` are in the base frame, `cams`
+    the camera's place in it at each detection's frame.
+
+    A tag's bearing is known to a pixel; its range comes from its size in the image, 20-60 px
+    across on the look, so a pixel of size is 2-5 % of the range (the goal's 3 cm tag at 0.64 m:
+    17.5 mm along the ray, 6.5 mm sideways on the table). Its height is known better than that:
+    the table's, or its object's top. A ray that does not come down to the plane keeps the
+    detection's range (`range_scale` in the keypoint says by how much the ray was scaled)."""
+    moved: list[Detection] = []
+    scales: list[float] = []
+    for d, c in zip(dets, cams, strict=True):
+        ray = d.T[:3, 3] - c
+        k = (plane_z - c[2]) / ray[2] if ray[2] < -1e-6 else 1.0
+        if not 0.5 < k < 2.0:  # the check above holds the tag within its tolerance of the plane
+            k = 1.0
+        T = d.T.copy()
+        T[:3, 3] = c + k * ray
+        moved.append(replace(d, T=T))
+        scales.append(float(k))
+    out = average(moved, avg.frames)
+    out.extra["range_scale"] = round(float(np.median(scales)), 5)
+    out.extra["plane_z"] = round(plane_z, 5)
     return out
 
 

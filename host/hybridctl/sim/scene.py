@@ -261,10 +261,12 @@ def random_table_scene(
     tilt_deg: float = 25.0,
     noise_std: float = 2.0,
     blur_px: float = 0.6,
+    in_base: bool = False,
 ) -> SceneSpec:
     """Tags lying on a table (z = 0, spread without overlap over what the camera sees) and
     a camera at 0.3-0.6 m looking down at them, tilted by up to `tilt_deg`: the scenes of
-    the platform, in the camera frame (no arm pose)."""
+    the platform, in the camera frame (no arm pose), or with `in_base` in the base frame
+    whose table is z = 0, seen from the simulated rig's mount (EE_T_CAM)."""
     d = rng.uniform(*distance_m)
     tilt = np.radians(rng.uniform(0, tilt_deg))
     az = rng.uniform(0, 2 * np.pi)
@@ -300,5 +302,9 @@ def random_table_scene(
         # on the table, z into it (away from a camera above), turned about the vertical
         T[:3, :3] = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
         T[:3, 3] = p
-        tags.append(SceneTag(int(tid), float(size), cam_T_base @ T))
+        tags.append(SceneTag(int(tid), float(size), T if in_base else cam_T_base @ T))
+    if in_base:
+        return SceneSpec(
+            tags, base_T_cam @ np.linalg.inv(EE_T_CAM), EE_T_CAM, intr, noise_std, blur_px, 1.0, int(rng.integers(1 << 30))
+        )
     return SceneSpec(tags, None, None, intr, noise_std, blur_px, 1.0, int(rng.integers(1 << 30)))
