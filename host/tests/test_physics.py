@@ -491,7 +491,7 @@ def test_a_retrieval_is_judged_by_the_object_lifted_and_set_down_in_front_of_the
     # and set down upright on the robot's side of their line, clear of them
     from hybridctl.sim.outcomes import Watch, retrieved
 
-    def run(lift: bool, to_y: float, lying: bool = False):
+    def run(lift: bool | float, to_y: float, lying: bool = False):
         # the walls' line along x at y -0.33 (yaw -90: WallsSpec's line along its y), the robot at the origin
         w = _world(
             P.WallsSpec("walls", 0.47, -0.33, -90.0, opening_m=0.14, length_m=0.09, height_m=0.22),
@@ -499,9 +499,9 @@ def test_a_retrieval_is_judged_by_the_object_lifted_and_set_down_in_front_of_the
         )
         watch = Watch()
         watch.see(w, 0.0)
-        if lift:  # held 30 cm up over the walls
+        if lift:  # held 30 cm up over the walls (or as high as given)
             j = w.model.joint(int(w.model.body("red").jntadr[0]))
-            w.data.qpos[int(j.qposadr[0]) + 2] = w.spec.table_z + 0.30
+            w.data.qpos[int(j.qposadr[0]) + 2] = w.spec.table_z + (0.30 if lift is True else float(lift))
             w.mj.mj_forward(w.model, w.data)
             watch.see(w, 0.5)
         w.put("red", 0.41, to_y, 0.0)
@@ -523,6 +523,8 @@ def test_a_retrieval_is_judged_by_the_object_lifted_and_set_down_in_front_of_the
     assert not o.ok and "short of clearing" in o.reason, o.reason
     o = run(True, -0.20, lying=True)
     assert not o.ok and "not standing" in o.reason, o.reason
+    o = run(0.05, -0.20)  # lifted 2-3 cm, under the walls' tops, and brought out in front: dragged, not over
+    assert not o.ok and "not over the walls (220 mm tall)" in o.reason, o.reason
 
 
 def test_the_flanges_actuators_are_the_cartesian_impedance_law():

@@ -499,12 +499,14 @@ def test_a_retrieval_is_judged_by_the_object_set_down_upright_in_front_of_the_wa
         )
 
     def judged(o: R.ObjectReport, front: float) -> tuple[bool, str, float]:
-        ok, verdict = R._judge(scene, w, {"red": o}, R.WALLS_TABLE_Z, front)
-        rep = R.Report("walls_red", ok, verdict, {"red": o}, z, z, z, 60.0, 0, hold_s=20.0, front_m=front)
+        clear = o.lifted_m - R.walls_height(w, "walls")  # the walls stand 227 mm (the twentieth study's)
+        ok, verdict = R._judge(scene, w, {"red": o}, R.WALLS_TABLE_Z, front, clear)
+        rep = R.Report("walls_red", ok, verdict, {"red": o}, z, z, z, 60.0, 0, hold_s=20.0, front_m=front, clear_m=clear)
         return ok, verdict, R.task_score(rep)
 
     ok, verdict, score = judged(red(0.3), 0.15)
-    assert ok and "brought out from behind the walls" in verdict and "150 mm in front of" in verdict and score == 0.0
+    assert ok and "brought out from behind the walls, over them" in verdict and "150 mm in front of" in verdict
+    assert score == 0.0
     scores = []
     # set down lying in front of them; lifted and dropped behind them after a quarter of the hold; never lifted
     for o, front in ((red(0.3, tilt=90.0), 0.15), (red(0.3, dropped=0.2, held_s=5.0), -0.1), (red(0.0), -0.11)):
@@ -514,3 +516,8 @@ def test_a_retrieval_is_judged_by_the_object_set_down_upright_in_front_of_the_wa
     lying, dropped, never = scores
     assert "dropped from 200 mm" in judged(red(0.3, dropped=0.2), -0.1)[1]
     assert 0.0 < lying < dropped < never
+    # lifted 12 mm and dragged out in front of them (an early study's trial did that, through the
+    # opening): not over the walls, so not what the recording did, and scored as a drag, not a retrieval
+    ok, verdict, dragged = judged(red(0.012), 0.0005)
+    assert not ok and "215 mm short of the walls' tops" in verdict, verdict
+    assert dragged > judged(red(0.3), 0.0005)[2]

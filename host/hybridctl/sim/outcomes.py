@@ -196,19 +196,31 @@ def front_of_walls(w: PhysicsWorld, walls: str, obj: str) -> float:
     return -float((w.body_pos(obj)[:2] - [x, y]) @ n) - ws.thickness_m / 2 - _spec(w, obj).diameter_m / 2
 
 
+def walls_height(w: PhysicsWorld, walls: str) -> float:
+    """How tall the walls stand over the table: what an object lifted over them clears."""
+    ws = _spec(w, walls)
+    assert isinstance(ws, WallsSpec)
+    return ws.height_m
+
+
 def retrieved(w: PhysicsWorld, watch: Watch, obj: str, walls: str) -> Outcome:
-    """The object was lifted from behind the walls, over them, and stands upright on the table
-    in front of them (the robot's side) at the end, clear of them: the platform's narrow
-    opening as its recording (walls_red) does it."""
+    """The object was lifted from behind the walls, over them (its bottom higher than their
+    tops), and stands upright on the table in front of them (the robot's side) at the end,
+    clear of them: the platform's narrow opening as its recording (walls_red) does it, lifting
+    its object 33 cm. Pushed or dragged out (through the opening, round a wall's end) is not it."""
     front = front_of_walls(w, walls, obj)
     lifted = watch.lifted_max.get(obj, 0.0)
+    over = lifted > walls_height(w, walls)
     standing = _tilt_deg(w, obj) < UPRIGHT_DEG and _bottom_z(w, obj) - w.spec.table_z <= LIFTED_M
     where = f"{_mm(abs(front))} {'in front of' if front > 0 else 'short of clearing'} the walls"
-    if lifted > LIFTED_M and standing and front > 0:
-        return Outcome(True, 1.0, f"the {obj} was lifted {_mm(lifted)} and set down {where}")
+    if over and standing and front > 0:
+        return Outcome(True, 1.0, f"the {obj} was lifted {_mm(lifted)}, over the walls, and set down {where}")
     if lifted <= LIFTED_M:
         return Outcome(False, 0.0, f"the {obj} never left the table: it ends {where}")
-    return Outcome(False, 0.0, f"the {obj} was lifted {_mm(lifted)}; it ends {where}" + ("" if standing else ", not standing"))
+    how = "" if over else f", not over the walls ({_mm(walls_height(w, walls))} tall)"
+    return Outcome(
+        False, 0.0, f"the {obj} was lifted {_mm(lifted)}{how}; it ends {where}" + ("" if standing else ", not standing")
+    )
 
 
 def judge(task, w: PhysicsWorld, watch: Watch) -> Outcome:

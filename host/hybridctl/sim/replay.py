@@ -37,7 +37,7 @@ from ..recording import Recorder
 from ..session import GROUND_TRUTH
 from ..transport import Options, load_demo, load_keypoints, transport
 from .coupling import PhysicsBus
-from .outcomes import front_of_walls
+from .outcomes import front_of_walls, walls_height
 from .physics import IDENTIFIED_ARM, CylinderSpec, MarkerSpec, PhysicsWorld, SoftArmSpec, WallsSpec, WorldSpec
 
 TCP_M = 0.28  # the tool point along the flange's axis (platform.md)
@@ -244,6 +244,7 @@ class Report:
     hold_s: float = math.nan  # how long the recording kept its cables wound: from wound to their release
     fresh: np.ndarray | None = None  # (N,) the samples at which the recording read its servos (`fresh_readings`)
     front_m: float = math.nan  # retrieved: how far the object ends in front of the walls, past touching them
+    clear_m: float = math.nan  # retrieved: how far the object's highest bottom cleared the walls' tops (< 0: below them)
 
     def summary(self) -> str:
         return f"{self.task}: {'OK' if self.ok else 'no'} ({self.verdict}); " + "; ".join(o.line() for o in self.objects.values())
@@ -744,8 +745,11 @@ def replay(
         )
         for name in names
     }
-    front = front_of_walls(w, scene.roles[1], scene.roles[0]) if scene.judge == "retrieved" else math.nan
-    ok, verdict = _judge(scene, w, reports, table, front)
+    front = clear = math.nan
+    if scene.judge == "retrieved":
+        front = front_of_walls(w, scene.roles[1], scene.roles[0])
+        clear = reports[scene.roles[0]].lifted_m - walls_height(w, scene.roles[1])
+    ok, verdict = _judge(scene, w, reports, table, front, clear)
     gap = gap0 = math.nan
     if len(scene.roles) > 1:
         gap = float(np.hypot(*(w.body_pos(scene.roles[0])[:2] - w.body_pos(scene.roles[1])[:2])))
@@ -767,6 +771,7 @@ def replay(
         wound_hold_s(ticks),
         fresh[:n],
         front,
+        clear,
     )
 
 
@@ -836,20 +841,27 @@ def _bottom(w: PhysicsWorld, name: str) -> float:
 
 
 def _judge(
-    scene: Scene, w: PhysicsWorld, rep: dict[str, ObjectReport], table: float, front_m: float = math.nan
+    scene: Scene,
+    w: PhysicsWorld,
+    rep: dict[str, ObjectReport],
+    table: float,
+    front_m: float = math.nan,
+    clear_m: float = math.nan,
 ) -> tuple[bool, str]:
     a = scene.roles[0]
     ra = rep[a]
     if w.diverged():
         return False, "the physics diverged"
     if scene.judge == "retrieved":
-        # lifted from behind the walls, over them, and set down upright in front of them
+        # lifted from behind the walls, over them (`clear_m`: its bottom above their tops), and set
+        # down upright in front of them; pushed or dragged out is not what the recording did
         where = f"{abs(front_m) * 1000:.0f} mm {'in front of' if front_m > 0 else 'short of clearing'} the {scene.roles[1]}"
         upright = ra.end_tilt_deg < UPRIGHT_DEG and ra.end_off_table_m < LIFTED_M
-        if ra.lifted_m > LIFTED_M and ra.dropped_m == 0 and upright and front_m > 0:
-            return True, f"the {a} was brought out from behind the {scene.roles[1]}: it stands {where}"
+        if clear_m > 0 and ra.dropped_m == 0 and upright and front_m > 0:
+            return True, f"the {a} was brought out from behind the {scene.roles[1]}, over them: it stands {where}"
         how = (
             f"lifted {ra.lifted_m * 1000:.0f} mm"
+            + ("" if clear_m > 0 else f", {-clear_m * 1000:.0f} mm short of the {scene.roles[1]}' tops")
             + (f" and dropped from {ra.dropped_m * 1000:.0f} mm" if ra.dropped_m > 0 else "")
             if ra.lifted_m > LIFTED_M
             else "never lifted"
@@ -930,7 +942,7 @@ def task_score(rep: Report) -> float:
         r = next(o for o in scene.objects if o.name == scene.roles[0]).diameter_m / 2
         out = min(max(rep.front_m / r, 0.0), 1.0) if math.isfinite(rep.front_m) else 0.0
         fallen = 0.5 if a.end_tilt_deg > UPRIGHT_DEG else 1.0
-        brought = upright if a.lifted_m > LIFTED_M and a.dropped_m == 0 else 0.3
+        brought = upright if rep.clear_m > 0 and a.dropped_m == 0 else 0.3  # over the walls, held
         return base - 0.3 * lift - 0.2 * min(a.carried_m / 0.3, 1.0) * upright - 0.2 * out * fallen * brought
     near = max(0.0, 1.0 - rep.end_gap_m / rep.start_gap_m) if rep.start_gap_m > 0 else 0.0
     fallen = 0.5 if a.end_tilt_deg > UPRIGHT_DEG else 1.0
