@@ -8,6 +8,7 @@
     low = [0.2, -0.5, -0.02]
     high = [0.8, 0.5, 0.6]
     table_z = 0.0                  # optional: the tags lie on this plane (checks the tag sizes)
+    tags_on_plane = true           # with table_z: each tag put where its camera ray meets its plane
     [robot]                        # stiffness, tool point, load
     [execution]                    # speed factor, rates (loop, camera stream), the pose the camera looks from
     [transport]                    # linear part, offset frame, keep_z
@@ -79,6 +80,9 @@ class Task:
     camera_hz: float = 50.0  # the camera stream during teach and run (tag detections recorded)
     look_pos: np.ndarray = field(default_factory=lambda: np.array([0.45, 0.0, 0.55]))
     table_z: float | None = None  # the table's height in the base frame: tags lie on it (a size check)
+    # with table_z, the look puts each tag where its camera ray meets its plane, table_z plus its
+    # height_m (perception.tags.on_plane): off only where those heights are not known to a few mm
+    tags_on_plane: bool = True
     linear: str = "translation"  # transport.core.Options' defaults: the paper's method
     offset_frame: str = "world"
     orientation: str = "jacobian"
@@ -156,6 +160,7 @@ class _Workspace(BaseModel):
     low: Vec3
     high: Vec3
     table_z: Annotated[float, Field(ge=-1.0, le=1.0)] | None = None
+    tags_on_plane: bool = True
 
 
 class _Robot(BaseModel):
@@ -395,6 +400,7 @@ def load(path_or_name: str) -> Task:
         camera_hz=ex.camera_hz,
         look_pos=np.array(ex.look_pos, dtype=float),
         table_z=ws.table_z,
+        tags_on_plane=ws.tags_on_plane,
         linear=tr.linear,
         offset_frame=tr.offset_frame,
         orientation=tr.orientation,

@@ -439,7 +439,18 @@ BAD_TASK_EDITS = [
     ("buttons = [0, 2], hold_s = 0.8 }", "buttons = [0, 2], hold_s = 0.8, through = true }", "through"),
     ("tolerance_m = 0.015", 'tolerance_m = 0.015\narm = "rubber band"', "arm"),
     ("hold_s = 0.8 }", "hold_s = 0.8, roll_deg = 400 }", "roll_deg"),
+    ("table_z = 0.0", 'table_z = 0.0\ntags_on_plane = "yes"', "tags_on_plane"),
 ]
+
+
+def test_the_look_on_the_tags_planes_can_be_turned_off_by_the_task(tmp_path):
+    # on by default with table_z; a task whose heights are not known to a few mm turns it off
+    from hybridctl.perception.tags import DetectConfig
+
+    assert task_mod.load("stack_quick").tags_on_plane and DetectConfig.of(task_mod.load("stack_quick")).on_plane
+    p = tmp_path / "off.toml"
+    p.write_text(STACK.replace("table_z = 0.0", "table_z = 0.0\ntags_on_plane = false", 1))
+    assert not DetectConfig.of(task_mod.load(str(p))).on_plane
 
 
 @pytest.mark.parametrize("old,new,name", BAD_TASK_EDITS)

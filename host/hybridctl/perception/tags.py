@@ -82,6 +82,7 @@ class DetectConfig:
             sorted(task.tags) if expected else None,
             task.table_z,
             heights=task.heights,
+            on_plane=task.tags_on_plane,
         )
 
     @staticmethod
