@@ -210,14 +210,15 @@ def retrieved(w: PhysicsWorld, watch: Watch, obj: str, walls: str) -> Outcome:
     its object 33 cm. Pushed or dragged out (through the opening, round a wall's end) is not it."""
     front = front_of_walls(w, walls, obj)
     lifted = watch.lifted_max.get(obj, 0.0)
-    over = lifted > walls_height(w, walls)
+    tall = walls_height(w, walls)
+    over = lifted > tall
     standing = _tilt_deg(w, obj) < UPRIGHT_DEG and _bottom_z(w, obj) - w.spec.table_z <= LIFTED_M
     where = f"{_mm(abs(front))} {'in front of' if front > 0 else 'short of clearing'} the walls"
     if over and standing and front > 0:
         return Outcome(True, 1.0, f"the {obj} was lifted {_mm(lifted)}, over the walls, and set down {where}")
     if lifted <= LIFTED_M:
         return Outcome(False, 0.0, f"the {obj} never left the table: it ends {where}")
-    how = "" if over else f", not over the walls ({_mm(walls_height(w, walls))} tall)"
+    how = "" if over else f", not over the walls ({_mm(tall)} tall)"
     return Outcome(
         False, 0.0, f"the {obj} was lifted {_mm(lifted)}{how}; it ends {where}" + ("" if standing else ", not standing")
     )
