@@ -683,9 +683,25 @@ def replay_of(task: str, params, max_s: float | None = None):
     return R.replay(SEED, name, params, max_s=max_s, early_stop=True, target=target or None)
 
 
-def evaluate(values: dict, tasks: list[str], max_s: float | None = None) -> tuple[float, dict]:
+CURRENTS = ("medians", "stalls")  # --current: what the model's servo currents are held against
+
+
+def current_term(rep, current: str = "medians") -> float:
+    """The currents' share of a replay's objective: "medians", the seconds' medians of every
+    reading (replay.current_mismatch: the studies up to the twenty-first), or "stalls", only the
+    readings where a servo stood still at its limit (replay.stall_mismatch: the only ones that
+    are the cable's load, docs/physics.md "Which of the recordings' currents are the cables'")."""
+    from hybridctl.sim import replay as R
+
+    if current not in CURRENTS:
+        raise ValueError(f"current = {current!r}: one of {', '.join(CURRENTS)}")
+    return R.current_mismatch(rep) if current == "medians" else R.stall_mismatch(rep)
+
+
+def evaluate(values: dict, tasks: list[str], max_s: float | None = None, current: str = "medians") -> tuple[float, dict]:
     """The calibration objective at these values: the mean over `tasks` of how far each replay
-    is from what its recording did, plus the current mismatch (`max_s`: replay only so far)."""
+    is from what its recording did, plus the current's term (`current_term`; `max_s`: replay
+    only so far)."""
     from hybridctl.sim import replay as R
 
     params = params_of(values)
@@ -693,7 +709,7 @@ def evaluate(values: dict, tasks: list[str], max_s: float | None = None) -> tupl
     total = 0.0
     for task in tasks:
         rep = replay_of(task, params, max_s)
-        s = R.task_score(rep) + CURRENT_WEIGHT * R.current_mismatch(rep)
+        s = R.task_score(rep) + CURRENT_WEIGHT * current_term(rep, current)
         total += s
         out[task] = {"score": round(s, 4), "ok": rep.ok, "summary": rep.summary(), "diverged": rep.diverged}
     return total / len(tasks), out
@@ -716,10 +732,10 @@ def suggest(trial, held: dict | None = None) -> dict:
     return v
 
 
-def _evaluate_trial(args: tuple[dict, list[str], float | None]) -> tuple[float, dict, float]:
-    values, tasks, max_s = args
+def _evaluate_trial(args: tuple[dict, list[str], float | None, str]) -> tuple[float, dict, float]:
+    values, tasks, max_s, current = args
     t0 = time.time()
-    value, detail = evaluate(values, tasks, max_s)
+    value, detail = evaluate(values, tasks, max_s, current)
     return value, detail, time.time() - t0
 
 
@@ -751,6 +767,7 @@ def run_study(
     held: dict | None = None,
     robust: int = 1,
     seed: int = 0,
+    current: str = "medians",
 ) -> None:
     """n trials in batches of `workers`, asked and told in order: the same seed gives the same
     trials whatever the machine's speed (Optuna's parallel optimize does not); `held`: the
@@ -763,7 +780,7 @@ def run_study(
     try:
         while done < n:
             batch = [study.ask() for _ in range(min(workers, n - done))]
-            jobs = [(v, tasks, max_s) for t in batch for v in neighbours(suggest(t, held), robust, seed, t.number)]
+            jobs = [(v, tasks, max_s, current) for t in batch for v in neighbours(suggest(t, held), robust, seed, t.number)]
             flat = pool.map(_evaluate_trial, jobs) if pool is not None else [_evaluate_trial(j) for j in jobs]
             results = []
             for i in range(len(batch)):
@@ -852,6 +869,13 @@ def main() -> int:
     ap.add_argument("--startup", type=int, default=40, help="random trials before TPE models the objective")
     ap.add_argument("--no-sensitivity", action="store_true")
     ap.add_argument(
+        "--current",
+        default="medians",
+        choices=CURRENTS,
+        help="what the model's servo currents are held against: every reading's median a second (the studies up"
+        " to the twenty-first), or only where a servo stood still at its limit (the cable's load)",
+    )
+    ap.add_argument(
         "--robust",
         type=int,
         default=1,
@@ -922,6 +946,8 @@ def main() -> int:
         name += f"-from-{a.base}"
     if a.robust > 1:
         name += f"-robust{a.robust}"
+    if a.current != "medians":
+        name += f"-current-{a.current}"
     if hold:
         name += "-hold-" + "-".join(f"{k}={v:g}" for k, v in hold.items())
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -939,7 +965,7 @@ def main() -> int:
     left = a.trials - len([t for t in study.trials if t.state.is_finished()])
     t0 = time.time()
     if left > 0:
-        run_study(study, left, a.workers, cal, held=held, robust=a.robust, seed=a.seed)
+        run_study(study, left, a.workers, cal, held=held, robust=a.robust, seed=a.seed, current=a.current)
     study = optuna.load_study(study_name=name, storage=storage)
     best = study.best_trial
     best_values = {**held, **best.params}
@@ -951,7 +977,7 @@ def main() -> int:
         print(f"  calibration {d['summary']} (score {d['score']})")
     vals = {}
     for task in val:
-        s, d = evaluate(best_values, [task])
+        s, d = evaluate(best_values, [task], current=a.current)
         vals[task] = d[task]
         print(f"  validation  {d[task]['summary']} (score {d[task]['score']})")
     marg = {} if a.no_sensitivity else margins(best_values, cal, a.workers)
@@ -968,6 +994,7 @@ def main() -> int:
         "seconds_this_run": round(time.time() - t0),
         "objective": best.value,
         "robust": a.robust,
+        "current": a.current,
         "best": best_values,
         "free": free or names,
         "calibration": best.user_attrs.get("detail", {}),

@@ -147,3 +147,24 @@ def test_a_recorded_trial_calibrates_as_its_transported_replay_and_a_missing_one
         timeout=120,
     )
     assert out.returncode != 0 and "push_red has no recorded trial 'target_99': its trials are target_0" in out.stderr
+
+
+def test_the_currents_term_is_the_seconds_medians_or_only_the_stalls():
+    # --current: "medians" (every study up to the twenty-first) or "stalls", the readings where
+    # a servo stood still at its limit; anything else is refused by name
+    import numpy as np
+
+    from hybridctl.sim import replay as R
+
+    tool = _tool()
+    n = 40
+    rec = np.full((n, 2), -99.0)
+    rep = R.Report("t", True, "", {}, np.zeros((n, 2)), np.full((n, 2), -30.0), rec, n / R.RATE_HZ, 0)
+    rep.fresh = np.ones(n, dtype=bool)
+    rep.clean_stall = np.zeros((n, 2), dtype=bool)
+    assert tool.current_term(rep, "medians") == pytest.approx(0.69)
+    assert tool.current_term(rep, "stalls") == 0.0  # the servos never stood still: nothing held
+    rep.clean_stall[30:, 0] = True
+    assert tool.current_term(rep, "stalls") == pytest.approx(0.69)
+    with pytest.raises(ValueError, match="medians, stalls"):
+        tool.current_term(rep, "mean")

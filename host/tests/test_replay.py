@@ -242,6 +242,28 @@ def test_a_clean_stall_is_a_servo_read_standing_still_at_its_limit():
     assert "servo 1 recorded -99" in rep.summary() and "servo 2" not in rep.summary()
 
 
+def test_the_stall_mismatch_holds_the_model_against_the_recording_only_where_a_servo_stood_at_its_limit():
+    # identify_arm.py --current stalls: the clean stalls are the only readings that are the
+    # cable's load, so the model's current there is held against them, the rest of the
+    # recording not at all
+    cur = np.zeros((6, 2))
+    cur[2:5] = [-99.0, -40.0]
+    mask = np.zeros((6, 2), dtype=bool)
+    mask[2:5, 0] = True  # servo 1 stands at its limit; servo 2 never does
+
+    def rep(model: list[float]) -> R.Report:
+        r = R.Report("t", True, "", {}, np.zeros((6, 2)), np.tile(model, (6, 1)), cur, 0.3, 0)
+        r.clean_stall = mask
+        return r
+
+    assert R.stall_mismatch(rep([-99.0, 0.0])) == pytest.approx(0.0)  # servo 2's -40 is not held against it
+    assert R.stall_mismatch(rep([-35.0, -40.0])) == pytest.approx(0.64)
+    assert R.stall_mismatch(rep([35.0, 0.0])) == pytest.approx(0.64)  # magnitudes, as current_mismatch
+    none = rep([-35.0, 0.0])
+    none.clean_stall = np.zeros((6, 2), dtype=bool)
+    assert R.stall_mismatch(none) == 0.0  # no stall, nothing to hold
+
+
 def test_the_recordings_stand_still_at_the_limit_only_in_two_of_them(seed_dir):
     # docs/physics.md, "Which of the recordings' currents are the cables'": heat_map_skill's
     # servos read the limit standing still for 0.6 s before its lift, dynamic_grasp's twisting

@@ -1065,6 +1065,15 @@ def current_mismatch(rep: Report) -> float:
     return float(np.mean(diffs)) / CURRENT_LIMIT
 
 
+def stall_mismatch(rep: Report) -> float:
+    """The model's servo current against the recording's where a servo stood still at its limit
+    (`clean_stalls`, `Report.at_clean_stalls`: the only readings that are the cable's load), as
+    a share of the limit: the difference of the medians' magnitudes, averaged over the servos
+    that have any such reading; 0 where the recording has none (nothing to hold the model to)."""
+    diffs = [abs(abs(rec) - abs(mod)) for n, rec, mod, _t in rep.at_clean_stalls() if n]
+    return float(np.mean(diffs)) / CURRENT_LIMIT if diffs else 0.0
+
+
 def write_recording(
     seed_dir: str, task: str, path: str, params: Params | None = None, target: str | None = None, options: dict | None = None
 ) -> Report:
