@@ -596,6 +596,28 @@ TWENTIETH_STUDY = {
     "walls_red.red_behind": 0.0658687,
 }
 
+# The twenty-second study: the servos' current held only where they stood still at their limit
+# (`--current stalls`, heat_map_skill in the calibration: `--trials 100 --startup 20 --seed 0
+# --calibrate push_red,push_red@target_8,stack_two,stack_two@target_3,dynamic_grasp,heat_map_skill
+# --validate walls_red --base twentieth --free e_pa,spine_d_m,spine_tip_d_m,spine_end,guides,guide_fill,
+# guide_radius,pulley_radius_m,channel_offset`, 2026-12-25: #83 of 100 in 1629 s, objective 0.0524; the
+# twentieth's values 0.0624 there). Every calibration replay does what the platform did and it holds
+# dynamic_grasp's cylinder at 17 deg, but stack_two's demonstration stacks only on a knife's edge: the
+# pulley moved by 3e-10 m drops the cup off the small one. Not adopted; the values in full, since six
+# digits already lose the stack (docs/physics.md, "The current held at the stalls")
+TWENTY_SECOND_STUDY = {
+    **TWENTIETH_STUDY,
+    "e_pa": 58703.18061251212,
+    "spine_d_m": 0.0035742151260191118,
+    "spine_tip_d_m": 0.0017802326526877128,
+    "spine_end": 0.9929775988653798,
+    "guides": 1,
+    "guide_fill": 0.6670043696953166,
+    "guide_radius": 0.5328986862070126,
+    "pulley_radius_m": 0.005405719674850026,
+    "channel_offset": 0.848763929363378,
+}
+
 BASES = {
     "first": FIRST_STUDY,
     "second": SECOND_STUDY,
@@ -609,6 +631,7 @@ BASES = {
     "eighteenth": EIGHTEENTH_STUDY,
     "nineteenth": NINETEENTH_STUDY,
     "twentieth": TWENTIETH_STUDY,
+    "twenty-second": TWENTY_SECOND_STUDY,
 }
 
 
