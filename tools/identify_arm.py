@@ -875,6 +875,15 @@ def margins(best: dict, tasks: list[str], workers: int) -> dict[str, tuple[str, 
     return {k: (v[0], v[1]) for k, v in out.items()}
 
 
+def calibration_lines(detail: dict) -> list[str]:
+    """A trial's calibration replays as the study prints them, and with --robust its
+    neighbours' objectives (the detail's "neighbours": a list, not a replay)."""
+    out = [f"  calibration {d['summary']} (score {d['score']})" for d in detail.values() if isinstance(d, dict)]
+    if "neighbours" in detail:
+        out.append(f"  its neighbours' objectives {', '.join(f'{v:.4f}' for v in detail['neighbours'])}")
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=120)
@@ -996,8 +1005,8 @@ def main() -> int:
     for k, v in best_values.items():
         note = "  (held)" if k in held else ""
         print(f"  {k:22s} {v:.6g}{note}" if isinstance(v, float) else f"  {k:22s} {v}{note}")
-    for d in best.user_attrs.get("detail", {}).values():
-        print(f"  calibration {d['summary']} (score {d['score']})")
+    for line in calibration_lines(best.user_attrs.get("detail", {})):
+        print(line)
     vals = {}
     for task in val:
         s, d = evaluate(best_values, [task], current=a.current)

@@ -168,3 +168,14 @@ def test_the_currents_term_is_the_seconds_medians_or_only_the_stalls():
     assert tool.current_term(rep, "stalls") == pytest.approx(0.69)
     with pytest.raises(ValueError, match="medians, stalls"):
         tool.current_term(rep, "mean")
+
+
+def test_a_robust_trials_report_lists_its_replays_and_its_neighbours():
+    # a --robust study's best carries its neighbours' objectives beside its replays (the
+    # twenty-third study's end crashed on them)
+    tool = _tool()
+    detail = {"push_red": {"summary": "push_red: OK", "score": 0.0}, "neighbours": [0.1, 0.2]}
+    assert tool.calibration_lines(detail) == [
+        "  calibration push_red: OK (score 0.0)",
+        "  its neighbours' objectives 0.1000, 0.2000",
+    ]
