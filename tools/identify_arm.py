@@ -2,7 +2,8 @@
 
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
-        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|second|fifth|seventh|eighth|ninth]]
+        [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|...|twenty-second]]
+        [--robust K] [--current medians|stalls] [--hold NAME=VALUE,...]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -10,7 +11,8 @@ recordings replayed untransported on the physics (sim/replay.py) doing what they
 platform (replay.task_score: 0 when they do, graded towards 1), plus, with a fifth of the
 weight, the model's servo currents against the recorded ones at the recording's readings, a
 second's median at a time (replay.current_mismatch: the free winding at a few raw units and
-the stall at the limit, the tension the real cables carried). Trials run in
+the stall at the limit, the tension the real cables carried; with `--current stalls` only the
+readings where a servo stood still at its limit, replay.stall_mismatch). Trials run in
 batches of `--workers` processes, asked and told in order, so that a seed gives the same
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
