@@ -3,7 +3,7 @@
     .venv/bin/python tools/identify_arm.py [--trials 120] [--workers 2] [--seed 0]
         [--calibrate push_red,stack_two] [--validate dynamic_grasp,heat_map_skill]
         [--out identify.json] [--study DIR] [--free NAME,NAME [--base first|...|twenty-second]]
-        [--robust K] [--current medians|stalls] [--hold NAME=VALUE,...]
+        [--robust K] [--current medians|stalls] [--hang W] [--hold NAME=VALUE,...]
 
 An Optuna study (TPE, seeded) over the arm's named parameters within their bounds
 (PARAMETERS: each with its source or its reason), whose objective is the calibration
@@ -12,7 +12,9 @@ platform (replay.task_score: 0 when they do, graded towards 1), plus, with a fif
 weight, the model's servo currents against the recorded ones at the recording's readings, a
 second's median at a time (replay.current_mismatch: the free winding at a few raw units and
 the stall at the limit, the tension the real cables carried; with `--current stalls` only the
-readings where a servo stood still at its limit, replay.stall_mismatch). Trials run in
+readings where a servo stood still at its limit, replay.stall_mismatch; with `--hang W`, W
+times how far a stacking or placing replay carried its object from where the platform's hung
+in the tool's frame, replay.hang_mismatch). Trials run in
 batches of `--workers` processes, asked and told in order, so that a seed gives the same
 study on any machine; the journal (`--study`) keeps every trial, and an interrupted study
 resumes from it (its sampler then restarts from the seed: reproducible from the start only).
@@ -723,10 +725,14 @@ def current_term(rep, current: str = "medians") -> float:
     return R.current_mismatch(rep) if current == "medians" else R.stall_mismatch(rep)
 
 
-def evaluate(values: dict, tasks: list[str], max_s: float | None = None, current: str = "medians") -> tuple[float, dict]:
+def evaluate(
+    values: dict, tasks: list[str], max_s: float | None = None, current: str = "medians", hang: float = 0.0
+) -> tuple[float, dict]:
     """The calibration objective at these values: the mean over `tasks` of how far each replay
-    is from what its recording did, plus the current's term (`current_term`; `max_s`: replay
-    only so far)."""
+    is from what its recording did, plus the current's term (`current_term`), plus `hang`
+    times how far a stacking or placing replay carried its object from where the platform's
+    hung in the tool's frame (replay.hang_mismatch; 0, the default, in every study up to the
+    twenty-fourth; `max_s`: replay only so far)."""
     from hybridctl.sim import replay as R
 
     params = params_of(values)
@@ -734,7 +740,7 @@ def evaluate(values: dict, tasks: list[str], max_s: float | None = None, current
     total = 0.0
     for task in tasks:
         rep = replay_of(task, params, max_s)
-        s = R.task_score(rep) + CURRENT_WEIGHT * current_term(rep, current)
+        s = R.task_score(rep) + CURRENT_WEIGHT * current_term(rep, current) + hang * R.hang_mismatch(rep)
         total += s
         out[task] = {"score": round(s, 4), "ok": rep.ok, "summary": rep.summary(), "diverged": rep.diverged}
     return total / len(tasks), out
@@ -757,10 +763,10 @@ def suggest(trial, held: dict | None = None) -> dict:
     return v
 
 
-def _evaluate_trial(args: tuple[dict, list[str], float | None, str]) -> tuple[float, dict, float]:
-    values, tasks, max_s, current = args
+def _evaluate_trial(args: tuple[dict, list[str], float | None, str, float]) -> tuple[float, dict, float]:
+    values, tasks, max_s, current, hang = args
     t0 = time.time()
-    value, detail = evaluate(values, tasks, max_s, current)
+    value, detail = evaluate(values, tasks, max_s, current, hang)
     return value, detail, time.time() - t0
 
 
@@ -793,6 +799,7 @@ def run_study(
     robust: int = 1,
     seed: int = 0,
     current: str = "medians",
+    hang: float = 0.0,
 ) -> None:
     """n trials in batches of `workers`, asked and told in order: the same seed gives the same
     trials whatever the machine's speed (Optuna's parallel optimize does not); `held`: the
@@ -805,7 +812,7 @@ def run_study(
     try:
         while done < n:
             batch = [study.ask() for _ in range(min(workers, n - done))]
-            jobs = [(v, tasks, max_s, current) for t in batch for v in neighbours(suggest(t, held), robust, seed, t.number)]
+            jobs = [(v, tasks, max_s, current, hang) for t in batch for v in neighbours(suggest(t, held), robust, seed, t.number)]
             flat = pool.map(_evaluate_trial, jobs) if pool is not None else [_evaluate_trial(j) for j in jobs]
             results = []
             for i in range(len(batch)):
@@ -910,6 +917,13 @@ def main() -> int:
         " to the twenty-first), or only where a servo stood still at its limit (the cable's load)",
     )
     ap.add_argument(
+        "--hang",
+        type=float,
+        default=0.0,
+        help="the weight of a stacking or placing replay's object carried away from where the platform's hung in"
+        " the tool's frame (replay.hang_mismatch; 0 in the studies up to the twenty-fourth)",
+    )
+    ap.add_argument(
         "--robust",
         type=int,
         default=1,
@@ -982,6 +996,8 @@ def main() -> int:
         name += f"-robust{a.robust}"
     if a.current != "medians":
         name += f"-current-{a.current}"
+    if a.hang:
+        name += f"-hang{a.hang:g}"
     if hold:
         name += "-hold-" + "-".join(f"{k}={v:g}" for k, v in hold.items())
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -999,7 +1015,7 @@ def main() -> int:
     left = a.trials - len([t for t in study.trials if t.state.is_finished()])
     t0 = time.time()
     if left > 0:
-        run_study(study, left, a.workers, cal, held=held, robust=a.robust, seed=a.seed, current=a.current)
+        run_study(study, left, a.workers, cal, held=held, robust=a.robust, seed=a.seed, current=a.current, hang=a.hang)
     study = optuna.load_study(study_name=name, storage=storage)
     best = study.best_trial
     best_values = {**held, **best.params}
@@ -1011,7 +1027,7 @@ def main() -> int:
         print(line)
     vals = {}
     for task in val:
-        s, d = evaluate(best_values, [task], current=a.current)
+        s, d = evaluate(best_values, [task], current=a.current, hang=a.hang)
         vals[task] = d[task]
         print(f"  validation  {d[task]['summary']} (score {d[task]['score']})")
     marg = {} if a.no_sensitivity else margins(best_values, cal, a.workers)
@@ -1029,6 +1045,7 @@ def main() -> int:
         "objective": best.value,
         "robust": a.robust,
         "current": a.current,
+        "hang": a.hang,
         "best": best_values,
         "free": free or names,
         "calibration": best.user_attrs.get("detail", {}),

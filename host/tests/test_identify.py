@@ -170,6 +170,15 @@ def test_the_currents_term_is_the_seconds_medians_or_only_the_stalls():
         tool.current_term(rep, "mean")
 
 
+def test_the_hang_weighs_into_the_objective_only_when_asked(seed_dir):
+    # --hang W adds W x replay.hang_mismatch per replay; 0, every study before it, adds nothing.
+    # stack_two's first second carries nothing: its hang term is the worst, 1
+    tool = _tool()
+    base, _ = tool.evaluate(dict(tool.EIGHTEENTH_STUDY), ["stack_two"], max_s=1.0)
+    held, _ = tool.evaluate(dict(tool.EIGHTEENTH_STUDY), ["stack_two"], max_s=1.0, hang=0.2)
+    assert held - base == pytest.approx(0.2)
+
+
 def test_a_robust_trials_report_lists_its_replays_and_its_neighbours():
     # a --robust study's best carries its neighbours' objectives beside its replays (the
     # twenty-third study's end crashed on them)

@@ -71,6 +71,9 @@ def test_the_identified_arm_pulls_as_push_red_did_stacks_as_stack_two_did_and_li
     stack = R.replay(seed_dir, "stack_two")
     assert stack.ok and stack.diverged == 0, stack.summary()
     assert stack.objects["large"].lifted_m > 0.2 and stack.objects["large"].end_tilt_deg < 5, stack.summary()
+    # where it hung while carried, against where the platform's must have (docs/physics.md, "Why
+    # the set-down lands at the rim"): measured, and in its report
+    assert math.isfinite(stack.objects["large"].hang_err_m) and "hung" in stack.summary()
     grasp = R.replay(seed_dir, "dynamic_grasp")
     red = grasp.objects["red"]
     assert grasp.ok and grasp.diverged == 0, grasp.summary()
@@ -470,6 +473,39 @@ def test_a_stack_scores_the_cup_where_the_platforms_stood_as_its_recording_let_g
     there, half, far = placed(0.0), placed(R.PLACE_SCALE_M / 2), placed(2 * R.PLACE_SCALE_M)
     assert far - there == pytest.approx(0.1) and there < half < far
     assert placed(math.nan) == far
+
+
+def test_a_point_carried_with_the_tool_keeps_its_place_in_the_tools_frame():
+    # `in_tool_frame`, the hang's measure (ObjectReport.hang_err_m): a point fixed to a tool that
+    # turns and moves has the same coordinates in its frame at every pose, from quaternions
+    # (x, y, z, w) or rotation matrices alike; a point fixed in the world does not
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    rot = Rotation.random(6, random_state=4)
+    tcp = rng.uniform(-0.5, 0.5, (6, 3))
+    held = np.array([-0.04, -0.034, -0.038])
+    world = tcp + rot.apply(held)
+    for form in (rot.as_quat(), rot.as_matrix()):
+        got = np.array([R.in_tool_frame(form[k : k + 1], tcp[k], world[k])[0] for k in range(6)])
+        assert np.allclose(got, held, atol=1e-12)
+    fixed = R.in_tool_frame(rot.as_quat(), tcp, world[0])
+    assert np.allclose(fixed[0], held) and np.ptp(fixed, axis=0).max() > 0.05
+
+
+def test_the_hang_counts_a_carry_away_from_where_the_platforms_object_hung_and_a_carry_not_made_as_the_worst():
+    # replay.hang_mismatch, `identify_arm.py --hang`'s term: graded over PLACE_SCALE_M for the
+    # stacking and placing recordings, 1 where nothing was carried, 0 where nothing is placed
+    def hung(task: str, role: str, err: float) -> float:
+        o = R.ObjectReport(role, 0.25, 10.0, 0.9, 0.3, 0.0, 0.0, hang_err_m=err)
+        z = np.zeros((1, 2))
+        return R.hang_mismatch(R.Report(task, True, "", {role: o}, z, z, z, 50.0, 0))
+
+    assert hung("stack_two", "large", 0.0) == 0.0
+    assert hung("stack_two", "large", R.PLACE_SCALE_M / 4) == pytest.approx(0.25)
+    assert hung("heat_map_skill", "red", 3 * R.PLACE_SCALE_M) == 1.0
+    assert hung("stack_two", "large", math.nan) == 1.0
+    assert hung("push_red", "red", math.nan) == 0.0 and hung("dynamic_grasp", "red", 0.05) == 0.0
 
 
 def test_a_cup_carried_lying_to_the_small_one_scores_short_of_one_carried_upright():

@@ -38,7 +38,7 @@ from ..session import GROUND_TRUTH
 from ..transport import Options, load_demo, load_keypoints, transport
 from .coupling import PhysicsBus
 from .outcomes import front_of_walls, walls_height
-from .physics import IDENTIFIED_ARM, CylinderSpec, MarkerSpec, PhysicsWorld, SoftArmSpec, WallsSpec, WorldSpec
+from .physics import IDENTIFIED_ARM, CylinderSpec, MarkerSpec, PhysicsWorld, SoftArmSpec, WallsSpec, WorldSpec, quat_matrix
 
 TCP_M = 0.28  # the tool point along the flange's axis (platform.md)
 RATE_HZ = 20.0  # the recordings' rate (their README: 20 Hz keeps their steps within the Panda's speed)
@@ -205,6 +205,13 @@ class ObjectReport:
     # (`release_window`), from where the platform's stood then (on the other's top, or at the
     # goal on the table, centred): the median distance of its centre
     place_err_m: float = math.nan
+    # stacked or placed: where it hung from the arm while carried (held off the table, from the
+    # recording's lift to its release window) against where the platform's must have hung, both
+    # in the tool's frame: its median distance from the point the release window puts it at
+    # (`place_err_m`'s place, in the recorded tool's frame), the platform's cup taken as set
+    # down centred, as the paper's success says, and as hanging in the tool's frame through the
+    # carry as at the release (the tool turns 15 deg against gravity between them in stack_two)
+    hang_err_m: float = math.nan
 
     def line(self) -> str:
         what = (
@@ -221,6 +228,11 @@ class ObjectReport:
             + (
                 f", {self.place_err_m * 1000:.0f} mm from the platform's at the release"
                 if math.isfinite(self.place_err_m)
+                else ""
+            )
+            + (
+                f", hung {self.hang_err_m * 1000:.0f} mm from where the platform's was while carried"
+                if math.isfinite(self.hang_err_m)
                 else ""
             )
             + (f"; dropped from {self.dropped_m * 1000:.0f} mm at {self.dropped_at_s:.1f} s" if self.dropped_m > 0 else "")
@@ -404,6 +416,15 @@ def _flange(pos: np.ndarray, quat_wxyz: np.ndarray) -> tuple[np.ndarray, np.ndar
     r = Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]])
     axis = r.as_matrix()[:, :, 2]
     return pos - TCP_M * axis, r.as_quat()
+
+
+def in_tool_frame(orientation: np.ndarray, tcp: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """A world point in the tool's frame at each of n poses: `orientation` n quaternions (x, y,
+    z, w) or n rotation matrices, `tcp` the tool point (n x 3, or one for all)."""
+    rot = np.asarray(orientation, dtype=float)
+    if rot.ndim == 2:
+        rot = np.array([quat_matrix(r) for r in rot])
+    return np.einsum("kji,kj->ki", rot, np.broadcast_to(np.asarray(point, dtype=float) - tcp, (len(rot), 3)))
 
 
 def _tilt(w: PhysicsWorld, name: str) -> float:
@@ -692,6 +713,11 @@ def replay(
         base = next(o for o in spec.objects if o.name == scene.roles[1])  # its top, or the goal on the table
         top = table + (base.height_m if isinstance(base, CylinderSpec) else 0.0)
         place_at = np.array([base.x, base.y, top + _cylinder(w, role).height_m / 2])
+        # that place in the recorded tool's frame, over the release window: where the
+        # platform's object hung from its arm (`ObjectReport.hang_err_m`)
+        win = slice(release.start, release.stop)
+        hang_at = in_tool_frame(q[win], demo["position_m"][win], place_at).mean(axis=0)
+    hangs: list[float] = []
     lifted_k = -1  # with `carry`: where the recording's lift ends (its tool stops rising, lift_m up or more)
     if carry is not None:
         z = demo["position_m"][:, 2]
@@ -727,6 +753,10 @@ def replay(
                 grips[name].append(_grip(w, name, seg_set))
         if k in release:
             place_errs.append(float(np.linalg.norm(w.body_pos(role) - place_at)))
+        elif len(release) and rise_k <= k < release.start and holds[role].held:
+            rf = np.array(w.data.xmat[w.flange]).reshape(1, 3, 3)
+            held_at = in_tool_frame(rf, w.flange_pos() + TCP_M * rf[0, :, 2], w.body_pos(role))[0]
+            hangs.append(float(np.linalg.norm(held_at - hang_at)))
         for name in names:
             p = w.body_pos(name)
             h = _bottom(w, name) - table
@@ -783,6 +813,7 @@ def replay(
             holds[name].drop_sample / RATE_HZ if holds[name].dropped_m > 0 else math.nan,
             float(np.mean(np.minimum(grips[name], 1.0))) if grips[name] else math.nan,
             float(np.median(place_errs)) if name == role and place_errs else math.nan,
+            float(np.median(hangs)) if name == role and hangs else math.nan,
         )
         for name in names
     }
@@ -1063,6 +1094,18 @@ def current_mismatch(rep: Report) -> float:
     if not diffs:
         return 0.0
     return float(np.mean(diffs)) / CURRENT_LIMIT
+
+
+def hang_mismatch(rep: Report) -> float:
+    """How far a stacking or placing replay carried its object from where the platform's hung
+    (`ObjectReport.hang_err_m`), graded over PLACE_SCALE_M: 0 where it hung there, 1 at that
+    distance or more, and where it was never carried (nothing to hang); 0 for the other
+    recordings, which carry nothing to a place."""
+    scene = SCENES[rep.task]
+    if scene.judge not in ("stacked", "placed"):
+        return 0.0
+    err = rep.objects[scene.roles[0]].hang_err_m if scene.roles[0] in rep.objects else math.nan
+    return min(err / PLACE_SCALE_M, 1.0) if math.isfinite(err) else 1.0
 
 
 def stall_mismatch(rep: Report) -> float:
