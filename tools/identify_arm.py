@@ -58,6 +58,15 @@ PARAMETERS = [
     ),
     ("spine_tip_d_m", 0.0, 0.004, "float", "and where it ends (the 7 mm tip holds 4 mm at most, beside the channels)"),
     ("spine_end", 0.2, 1.0, "float", "how far along the arm the core runs (x the length): the paper gives no size"),
+    (
+        "spine_shape",
+        0.3,
+        3.0,
+        "float",
+        "the core's profile between its ends (not given): its diameter base + (end - base) u^shape, u the share of"
+        " the way; 1 a linear taper (the studies before the twenty-sixth), 3 thick to two thirds of the way, 0.3 thin"
+        " from a fifth of it",
+    ),
     ("liners", 0, 2, "int", "PTFE liners in the channels (the model before; platform.md mentions none): 0 or 2"),
     ("guides", 0, 20, "int", "rigid resin guides cast in (platform.md): how many of the 20 segments, from the tip, hold one"),
     ("guide_fill", 0.0, 0.9, "float", "how much of a segment a guide fills (its length over the segment's 19 mm)"),
@@ -177,6 +186,7 @@ ARM_FIELDS = (
     "spine_d_m",
     "spine_tip_d_m",
     "spine_end",
+    "spine_shape",
     "liners",
     "guides",
     "guide_fill",

@@ -64,12 +64,16 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
     values = tool.identified_values()
     names = {p[0] for p in tool.PARAMETERS}
     walls = {n for n in names if n.startswith("walls_red.")}  # walls_red's scene: added with the twentieth
-    assert set(values) == names == set(tool.TWENTIETH_STUDY)
-    assert set(tool.THIRD_STUDY) == set(tool.FIFTH_STUDY) == set(tool.EIGHTH_STUDY) == names - walls
-    assert set(tool.NINTH_STUDY) == set(tool.EIGHTEENTH_STUDY) == set(tool.NINETEENTH_STUDY) == names - walls
-    assert values == tool.TWENTIETH_STUDY  # the code holds the twentieth study's best (the nineteenth's arm)
-    assert {k: v for k, v in values.items() if k not in walls} == tool.NINETEENTH_STUDY
-    assert set(tool.FIRST_STUDY) == set(tool.SECOND_STUDY) == names - {"guide_radius"} - walls  # added with the third
+    # the core's profile, added after the twenty-fifth: every study before ran its linear taper, 1
+    shape = {"spine_shape"}
+    assert set(values) == names and set(tool.TWENTIETH_STUDY) == names - shape and values["spine_shape"] == 1.0
+    assert set(tool.THIRD_STUDY) == set(tool.FIFTH_STUDY) == set(tool.EIGHTH_STUDY) == names - walls - shape
+    assert set(tool.NINTH_STUDY) == set(tool.EIGHTEENTH_STUDY) == set(tool.NINETEENTH_STUDY) == names - walls - shape
+    assert {
+        k: v for k, v in values.items() if k not in shape
+    } == tool.TWENTIETH_STUDY  # the twentieth's best (the nineteenth's arm)
+    assert {k: v for k, v in values.items() if k not in walls | shape} == tool.NINETEENTH_STUDY
+    assert set(tool.FIRST_STUDY) == set(tool.SECOND_STUDY) == names - {"guide_radius"} - walls - shape  # added with the third
     for name, lo, hi, kind, _src in tool.PARAMETERS:
         if kind == "hand":
             assert values[name] in (-1, 1), name

@@ -606,6 +606,22 @@ def test_a_cable_at_the_recordings_tension_crumples_a_continuum_of_rubber_alone(
     assert shortened[0] < 0.67 and shortened[1] < shortened[0], out.stdout
 
 
+def test_the_cores_profile_runs_from_its_base_to_its_end_linear_or_curved():
+    # spine_shape: 1 is the linear taper every study before the twenty-sixth ran; past 1 the core
+    # stays thick further out (a stiffer proximal half at the same ends), below 1 it thins early;
+    # both ends and the end of the core are the same whatever the shape
+    arm = P.SoftArmSpec(spine_d_m=0.004, spine_tip_d_m=0.002, spine_end=0.8)
+    end = 0.8 * arm.length_m
+    half = end / 2
+    assert arm.spine_d(half) == pytest.approx(0.003)
+    for shape, at_half in ((2.0, 0.004 - 0.002 * 0.25), (0.5, 0.004 - 0.002 * math.sqrt(0.5))):
+        curved = P.SoftArmSpec(spine_d_m=0.004, spine_tip_d_m=0.002, spine_end=0.8, spine_shape=shape)
+        assert curved.spine_d(0.0) == pytest.approx(0.004) and curved.spine_d(end) == pytest.approx(0.002)
+        assert curved.spine_d(half) == pytest.approx(at_half) and curved.spine_d(end + 0.01) == 0.0
+    stiff = P.SoftArmSpec(spine_d_m=0.004, spine_tip_d_m=0.002, spine_end=0.8, spine_shape=2.0)
+    assert stiff.spine_ei(half) > arm.spine_ei(half)
+
+
 def test_the_guides_stop_each_hinge_where_their_edges_meet_and_not_before():
     """MJCF reads a joint's range in degrees unless told otherwise: the compiled model's stop
     must be bend_limit's angle (rad), on both bending axes and their diagonals. Pulled to the

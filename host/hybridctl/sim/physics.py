@@ -206,6 +206,10 @@ class SoftArmSpec:
     spine_d_m: float = 0.0
     spine_tip_d_m: float | None = None  # None: as at the base
     spine_end: float = 1.0  # where the core ends, x the length (its tip diameter there)
+    # the core's profile between its ends: its diameter base + (tip - base) u^spine_shape, u the
+    # share of the way to spine_end; 1 a linear taper, more than 1 thick further out (a core
+    # whose proximal half is stiffer at the same tip), less than 1 thinning early
+    spine_shape: float = 1.0
 
     def channel_angle(self, k: int, s: float) -> float:
         """Cable k's channel (1 or 2) at arc length s: its angle round the axis (rad) from +x."""
@@ -248,7 +252,8 @@ class SoftArmSpec:
         end = self.spine_end * self.length_m
         if s > end:
             return 0.0
-        return self.spine_d_m + (tip - self.spine_d_m) * s / max(end, 1e-9)
+        u = s / max(end, 1e-9)
+        return self.spine_d_m + (tip - self.spine_d_m) * (u if self.spine_shape == 1.0 else u**self.spine_shape)
 
     def spine_ei(self, s: float) -> float:
         """The resin core's bending stiffness at arc length s (N m^2): E pi d^4 / 64."""
