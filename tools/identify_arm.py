@@ -664,6 +664,13 @@ def held_values(base: dict, free: list[str]) -> dict:
     return held
 
 
+def base_start(base: dict, held: dict) -> dict:
+    """A --free study's first trial: the base study's values of what it frees, and a freed
+    parameter the base did not have (added since) at what the base ran with, the model's
+    default (without it, the first trial would draw it at random and not be the base's arm)."""
+    return {k: v for k, v in held_values(base, []).items() if k not in held}
+
+
 def parse_hold(text: str) -> dict:
     """--hold's NAME=VALUE,... as values within their parameters' bounds (ValueError: which, and why)."""
     out: dict = {}
@@ -1020,7 +1027,7 @@ def main() -> int:
     )
     if not study.trials:
         # the starts (or, with --free, the first study's best) first
-        for start in STARTS if not free else [base]:
+        for start in STARTS if not free else [base_start(base, held)]:
             study.enqueue_trial({k: _within(k, v) for k, v in start.items() if k not in held}, skip_if_exists=True)
     left = a.trials - len([t for t in study.trials if t.state.is_finished()])
     t0 = time.time()

@@ -81,6 +81,17 @@ def test_the_settled_values_lie_within_their_bounds_and_name_every_parameter():
             assert lo <= values[name] <= hi, (name, values[name], lo, hi)
 
 
+def test_a_free_study_starts_at_its_bases_arm_with_a_parameter_added_since_at_its_default():
+    # the core's profile came after the twentieth: freed from it, its first trial is the
+    # twentieth's arm with the linear taper it ran, not a random draw of the profile
+    tool = _tool()
+    free = ["spine_d_m", "spine_shape"]
+    held = tool.held_values(tool.TWENTIETH_STUDY, free)
+    start = tool.base_start(tool.TWENTIETH_STUDY, held)
+    assert set(start) == set(free)
+    assert start == {"spine_d_m": tool.TWENTIETH_STUDY["spine_d_m"], "spine_shape": 1.0}
+
+
 def test_a_second_study_searches_only_what_it_frees(seed_dir):
     optuna, tool = _study_tool(seed_dir)
     free = ["ventral_deg", "stack_two.large_d"]
